@@ -1,0 +1,324 @@
+"""Parameters of the regenerative suspension and of the design, with validation.
+
+The built-in default is the paper's (Yu et al. 2020, Tables 1 and 2; supply 48 V). A TOML file
+overrides any subset, section by section::
+
+    [vehicle]
+    ms = 350.0
+    [design.pole_region]
+    disk_radius = 1000.0
+
+Every field has a unit and an allowed range; a value outside it (including NaN, a wrong type, a
+wrong unit scale such as ``hmax = 80``) or an unknown key raises :class:`~codegen.errors.ConfigError`
+with a one-line message naming the field, its value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+G = 9.8  # m/s^2, as in the paper
+
+
+def _num(lo: float, hi: float, unit: str, *, lo_open: bool = False, doc: str = "") -> Any:
+    """Field metadata for a real number in [lo, hi] (or (lo, hi] with ``lo_open``)."""
+    return {"kind": "num", "lo": lo, "hi": hi, "unit": unit, "lo_open": lo_open, "doc": doc}
+
+
+def _int(lo: int, hi: int, doc: str = "") -> Any:
+    return {"kind": "int", "lo": lo, "hi": hi, "doc": doc}
+
+
+def _choice(*choices: str, doc: str = "") -> Any:
+    return {"kind": "choice", "choices": choices, "doc": doc}
+
+
+def _optnum(lo: float, hi: float, unit: str, doc: str = "") -> Any:
+    return {"kind": "optnum", "lo": lo, "hi": hi, "unit": unit, "doc": doc}
+
+
+def _bool(doc: str = "") -> Any:
+    return {"kind": "bool", "doc": doc}
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Quarter car of Table 1 (masses kg, stiffness N/m, damping N s/m)."""
+
+    ms: float = field(default=320.0, metadata=_num(1.0, 5000.0, "kg", lo_open=True, doc="sprung mass"))
+    mu: float = field(default=40.0, metadata=_num(1.0, 1000.0, "kg", lo_open=True, doc="unsprung mass"))
+    ku: float = field(default=200_000.0, metadata=_num(1e3, 1e7, "N/m", doc="tyre stiffness"))
+    ks: float = field(default=18_000.0, metadata=_num(100.0, 1e6, "N/m", doc="suspension stiffness"))
+    cs: float = field(default=1_000.0, metadata=_num(0.0, 1e5, "N s/m", doc="suspension damping"))
+
+
+@dataclass(frozen=True)
+class Motor:
+    """BLDC motor D110BLD2000-48A-30S with ball screw (Table 2)."""
+
+    supply_voltage: float = field(default=48.0, metadata=_num(1.0, 1000.0, "V", doc="DC bus voltage"))
+    rated_power: float = field(default=2000.0, metadata=_num(1.0, 1e5, "W"))
+    rated_speed_rpm: float = field(default=3000.0, metadata=_num(1.0, 1e5, "r/min"))
+    rated_torque: float = field(default=6.37, metadata=_num(0.01, 1e3, "N m"))
+    max_torque: float = field(default=19.1, metadata=_num(0.01, 1e3, "N m"))
+    rated_current: float = field(default=52.08, metadata=_num(0.01, 1e4, "A"))
+    resistance: float = field(default=0.92, metadata=_num(1e-4, 1e3, "ohm", doc="armature resistance R"))
+    inductance: float = field(default=0.3, metadata=_num(1e-6, 10.0, "H", doc="armature inductance L"))
+    phi: float = field(default=90.0, metadata=_num(0.1, 1e4, "N/A", doc="screw-motor constant (u = phi I)"))
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Constraint limits: |stroke| <= hmax, |tyre dynamic load| <= static load, |u| <= umax."""
+
+    hmax: float = field(default=0.08, metadata=_num(0.005, 0.5, "m", doc="bump-stop distance"))
+    umax: float = field(default=1000.0, metadata=_num(1.0, 1e5, "N", doc="actuator force limit"))
+    tyre_static_load: float | None = field(
+        default=None, metadata=_optnum(1.0, 1e6, "N", doc="tyre static load; default (ms + mu) g"))
+
+
+@dataclass(frozen=True)
+class Bump:
+    """The paper's bump (Am/2)(1 - cos(2 pi l / L)) passed at constant speed."""
+
+    height: float = field(default=0.1, metadata=_num(1e-4, 0.5, "m", lo_open=True, doc="Am"))
+    length: float = field(default=5.0, metadata=_num(0.05, 100.0, "m", doc="L"))
+    speed_kmh: float = field(default=30.0, metadata=_num(0.1, 300.0, "km/h", lo_open=True))
+
+
+@dataclass(frozen=True)
+class PoleRegion:
+    """Closed-loop pole region (LMI D-region); 0 disables each part."""
+
+    disk_radius: float = field(default=2 * math.pi * 200.0, metadata=_num(
+        0.0, 1e6, "rad/s", doc="all closed-loop poles inside |s| < r (0: off)"))
+    min_decay: float = field(default=0.0, metadata=_num(0.0, 1e4, "1/s", doc="Re(s) < -alpha (0: off)"))
+    max_angle_deg: float = field(default=0.0, metadata=_num(
+        0.0, 89.9, "deg", doc="damping sector |arg(-s)| < theta (0: off)"))
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Settings of the upper-layer LMI synthesis."""
+
+    mode: str = field(default="paper", metadata=_choice("paper", "rigorous", "hinf", "printed"))
+    rho: float | None = field(default=None, metadata=_optnum(
+        1e-9, 1e3, "m^2/s", doc="road energy int(w^2 dt); default: the bump's"))
+    peak_form: str = field(default="per-channel", metadata=_choice("per-channel", "lumped"))
+    solver: str = field(default="clarabel", metadata=_choice("clarabel", "scs"))
+    lmi_margin: float = field(default=1e-7, metadata=_num(0.0, 1e-2, "-", doc="strictness of LMIs"))
+    tie_break: float = field(default=1e-5, metadata=_num(0.0, 1.0, "-", doc="weight of the regularizer"))
+    envelope_margin: float = field(default=0.98, metadata=_num(
+        0.1, 1.0, "-", lo_open=False, doc="fraction of rho_max used by --design-envelope"))
+    hinf_tolerance: float = field(default=1e-3, metadata=_num(0.0, 0.1, "-"))
+    pole_region: PoleRegion = field(default_factory=PoleRegion)
+
+
+@dataclass(frozen=True)
+class CurrentLoop:
+    """Lower layer: integral state feedback, gains by pole placement."""
+
+    bandwidth_hz: float = field(default=150.0, metadata=_num(0.1, 1e4, "Hz", lo_open=True,
+                                                             doc="natural frequency of the current loop"))
+    damping: float = field(default=0.9, metadata=_num(0.1, 5.0, "-"))
+    anti_windup: str = field(default="back-calculation", metadata=_choice("back-calculation", "clamping", "none"))
+    tracking_gain: float = field(default=1.0, metadata=_num(0.0, 100.0, "-",
+                                                           doc="back-calculation gain, in units of the optimum"))
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """Rates and discretization of the two loops."""
+
+    rate_upper: float = field(default=1000.0, metadata=_num(1.0, 1e6, "Hz", lo_open=True))
+    rate_lower: float = field(default=10000.0, metadata=_num(1.0, 1e7, "Hz", lo_open=True))
+    method: str = field(default="tustin", metadata=_choice("tustin", "zoh"))
+    prewarp_hz: float | None = field(default=None, metadata=_optnum(1e-3, 1e6, "Hz"))
+    delay: bool = field(default=False, metadata=_bool("one sample of computation delay"))
+    max_norm_degradation: float = field(default=0.10, metadata=_num(0.0, 10.0, "-"))
+
+
+@dataclass(frozen=True)
+class Road:
+    """Random road for simulations and reports (ISO 8608)."""
+
+    iso_class: str = field(default="C", metadata=_choice(*"ABCDEFGH"))
+    speed_kmh: float = field(default=30.0, metadata=_num(0.1, 300.0, "km/h", lo_open=True))
+    duration: float = field(default=60.0, metadata=_num(0.01, 3600.0, "s", lo_open=True))
+    seed: int = field(default=0, metadata=_int(0, 2**32 - 1))
+
+
+@dataclass(frozen=True)
+class Params:
+    """Everything a design depends on. Immutable; build variants with :func:`dataclasses.replace`."""
+
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    motor: Motor = field(default_factory=Motor)
+    limits: Limits = field(default_factory=Limits)
+    bump: Bump = field(default_factory=Bump)
+    design: DesignSettings = field(default_factory=DesignSettings)
+    current_loop: CurrentLoop = field(default_factory=CurrentLoop)
+    sampling: Sampling = field(default_factory=Sampling)
+    road: Road = field(default_factory=Road)
+
+    # ---- derived quantities (SI) -------------------------------------------------------------
+    @property
+    def tyre_static_load(self) -> float:
+        """Static tyre load (N): configured, or (ms + mu) g."""
+        if self.limits.tyre_static_load is not None:
+            return self.limits.tyre_static_load
+        return (self.vehicle.ms + self.vehicle.mu) * G
+
+    @property
+    def i_max(self) -> float:
+        """Current corresponding to umax (A)."""
+        return self.limits.umax / self.motor.phi
+
+    @property
+    def bump_speed(self) -> float:
+        """Bump passing speed (m/s)."""
+        return self.bump.speed_kmh / 3.6
+
+    @property
+    def rho_bump(self) -> float:
+        """Energy int(w^2 dt) of the bump's road velocity (m^2/s): Am^2 pi^2 V / (2 L)."""
+        b = self.bump
+        return b.height**2 * math.pi**2 * self.bump_speed / (2.0 * b.length)
+
+    @property
+    def rho(self) -> float:
+        """Disturbance energy used by the peak constraints (m^2/s)."""
+        return self.design.rho if self.design.rho is not None else self.rho_bump
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        """sha256 of the canonical JSON of every field: identifies the inputs of a design."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# ---- validation ------------------------------------------------------------------------------
+
+def _fmt_range(meta: dict) -> str:
+    lo, hi, unit = meta["lo"], meta["hi"], meta.get("unit", "")
+    left = "(" if meta.get("lo_open") else "["
+    return f"allowed {left}{lo:g}, {hi:g}] {unit}".rstrip()
+
+
+def _check_value(path: str, value: Any, meta: dict) -> Any:
+    kind = meta["kind"]
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(path, value, "allowed true or false")
+        return value
+    if kind == "choice":
+        if not isinstance(value, str) or value not in meta["choices"]:
+            raise ConfigError(path, value, "allowed one of " + ", ".join(meta["choices"]))
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int) or not meta["lo"] <= value <= meta["hi"]:
+            raise ConfigError(path, value, f"allowed an integer in [{meta['lo']}, {meta['hi']}]")
+        return value
+    if kind == "optnum" and value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(path, value, "must be a number; " + _fmt_range(meta))
+    v = float(value)
+    lo, hi = meta["lo"], meta["hi"]
+    ok = math.isfinite(v) and (v > lo if meta.get("lo_open") else v >= lo) and v <= hi
+    if not ok:
+        raise ConfigError(path, value, _fmt_range(meta))
+    return v
+
+
+def _build(cls: type, data: dict, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(prefix or "config", data, "must be a table")
+    known = {f.name: f for f in fields(cls)}
+    for key in data:
+        if key not in known:
+            where = f"{prefix}.{key}" if prefix else key
+            raise ConfigError(where, data[key], "unknown key; allowed keys: " + ", ".join(known))
+    kwargs = {}
+    for name, f in known.items():
+        path = f"{prefix}.{name}" if prefix else name
+        if name not in data:
+            continue
+        value = data[name]
+        sub = f.default_factory() if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
+        if sub is not None and is_dataclass(sub):
+            kwargs[name] = _build(type(sub), value, path)
+        else:
+            kwargs[name] = _check_value(path, value, dict(f.metadata))
+    return cls(**kwargs)
+
+
+def validate(params: Params) -> Params:
+    """Check every field of ``params`` (also one built in code) and the cross-field rules."""
+    def walk(obj: Any, prefix: str) -> None:
+        for f in fields(obj):
+            path = f"{prefix}.{f.name}" if prefix else f.name
+            val = getattr(obj, f.name)
+            if is_dataclass(val):
+                walk(val, path)
+            else:
+                _check_value(path, val, dict(f.metadata))
+    walk(params, "")
+    s = params.sampling
+    if s.rate_lower < s.rate_upper:
+        raise ConfigError("sampling.rate_lower", s.rate_lower,
+                          f"allowed >= sampling.rate_upper ({s.rate_upper:g} Hz)")
+    if abs(s.rate_lower / s.rate_upper - round(s.rate_lower / s.rate_upper)) > 1e-9:
+        raise ConfigError("sampling.rate_lower", s.rate_lower,
+                          f"allowed an integer multiple of sampling.rate_upper ({s.rate_upper:g} Hz)")
+    if s.prewarp_hz is not None and s.prewarp_hz >= s.rate_upper / 2:
+        raise ConfigError("sampling.prewarp_hz", s.prewarp_hz,
+                          f"allowed below the upper Nyquist frequency {s.rate_upper / 2:g} Hz")
+    if params.motor.max_torque < params.motor.rated_torque:
+        raise ConfigError("motor.max_torque", params.motor.max_torque,
+                          f"allowed >= motor.rated_torque ({params.motor.rated_torque:g} N m)")
+    return params
+
+
+def from_dict(data: dict) -> Params:
+    """Params from a nested dict (a parsed TOML file); missing keys keep the defaults."""
+    return validate(_build(Params, data, ""))
+
+
+def load(path: str | Path | None) -> Params:
+    """Load a TOML config (``None``: the built-in default) and validate it."""
+    if path is None:
+        return validate(Params())
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("--config", str(p), f"cannot be read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("--config", str(p), f"is not valid TOML ({exc})") from None
+    return from_dict(data)
+
+
+def override(params: Params, section: str, **changes: Any) -> Params:
+    """Return ``params`` with fields of one section replaced, validated (``section`` may be dotted)."""
+    parts = section.split(".")
+    objs = [params]
+    for part in parts:
+        objs.append(getattr(objs[-1], part))
+    new = replace(objs[-1], **changes)
+    for obj, part in zip(reversed(objs[:-1]), reversed(parts)):
+        new = replace(obj, **{part: new})
+    return validate(new)

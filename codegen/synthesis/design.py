@@ -1,0 +1,202 @@
+"""Upper-layer design: solve, recover, verify, and the guaranteed envelope.
+
+:func:`synthesize` is the one entry point: Params + scheme (+ mode) -> :class:`Design`, which holds
+the continuous controller, its independent verification and the current-loop design.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..current_loop import CurrentLoopDesign, design_current_loop
+from ..errors import ConfigError, InfeasibleDesign, VerificationError
+from ..params import Params
+from ..plant import SCHEMES, Plant, plant
+from .lmi import LmiSolution, ScaledPlant, scale_plant, scaling_for, solve_design, solve_envelope
+from .recover import StateSpace, recover
+from .verify import Verification, verify
+
+MODES = ("paper", "rigorous", "hinf", "printed")
+
+MODE_GUARANTEES = {
+    "paper": ("heuristic (NOTES 5): gamma^2 on the w block of the bounded-real LMI and the lumped "
+              "peak LMI with corner I bound only ||T_z4||_g < gamma; this reproduces the paper's "
+              "behaviour but guarantees nothing about the constraints for the bump"),
+    "rigorous": ("guarantee: |z4_i(t)| <= 1 for every road velocity input with int(w^2 dt) <= rho "
+                 "(energy-to-peak bound sharing the Lyapunov matrix with the H-infinity bound)"),
+    "hinf": "H-infinity performance only; no constraint is considered or guaranteed",
+    "printed": "the LMIs exactly as printed (eq. 8, 11a): demands ||T_z4||_g < 1",
+}
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Largest road energy with guaranteed constraints, for a given pole region.
+
+    rho_max (m^2/s), bump_height_max_m (same length and speed as the configured bump),
+    best_peak: best worst-case normalised peak achievable at the configured rho.
+    """
+
+    rho_max: float
+    bump_height_max_m: float
+    best_peak: float
+    t_star: float
+
+    def as_dict(self) -> dict:
+        return {"rho_max": self.rho_max, "bump_height_max_m": self.bump_height_max_m,
+                "best_peak": self.best_peak}
+
+
+@dataclass(frozen=True)
+class Design:
+    """A verified two-layer design (SI units throughout)."""
+
+    params: Params
+    scheme: str
+    mode: str
+    rho: float
+    gamma: float
+    controller: StateSpace
+    verification: Verification
+    current_loop: CurrentLoopDesign
+    solver: dict
+    split_condition: float
+    envelope: Envelope | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def plant(self) -> Plant:
+        return plant(self.params, self.scheme)
+
+    @property
+    def guarantee(self) -> str:
+        return MODE_GUARANTEES[self.mode]
+
+    def to_json(self) -> dict:
+        v = self.verification
+        cpl = lambda arr: [[float(z.real), float(z.imag)] for z in sorted(arr, key=lambda z: (z.real, z.imag))]
+        d = {
+            "scheme": self.scheme, "mode": self.mode, "feasible": True, "rho": self.rho,
+            "gamma": self.gamma, "hinf_norm_verified": v.hinf_norm,
+            "hinf_peak_frequency_rad_s": v.hinf_frequency,
+            "peak_bounds_verified": v.peak_bounds.tolist(), "gh2_norms": v.gh2_norms.tolist(),
+            "controller": self.controller.as_lists(),
+            "controller_poles": cpl(v.controller_poles), "closed_loop_poles": cpl(v.closed_loop_poles),
+            "solver": self.solver, "split_condition": self.split_condition,
+            "current_loop": {"K": self.current_loop.K.tolist(),
+                             "poles": cpl(self.current_loop.poles),
+                             "Kd": self.current_loop.Kd.tolist(),
+                             "poles_d": cpl(self.current_loop.poles_d)},
+            "guarantee": self.guarantee, "notes": list(self.notes),
+            "pole_region": {"disk_radius": self.params.design.pole_region.disk_radius,
+                            "min_decay": self.params.design.pole_region.min_decay,
+                            "max_angle_deg": self.params.design.pole_region.max_angle_deg},
+            "params_sha256": self.params.digest(),
+        }
+        if self.envelope is not None:
+            d["envelope"] = self.envelope.as_dict()
+        return d
+
+
+def _solver_info(sol: LmiSolution) -> dict:
+    return {"name": sol.solver, "status": sol.status, "solve_time_s": sol.solve_time_s,
+            "max_lmi_residual": sol.max_residual}
+
+
+def envelope(params: Params, scheme: str) -> tuple[Envelope, LmiSolution]:
+    """Guaranteed envelope (NOTES 4) for the configured peak form and pole region."""
+    ds = params.design
+    sp = scale_plant(plant(params, scheme), scaling_for(params))
+    sol, status = solve_envelope(sp, peak_form=ds.peak_form, region=ds.pole_region, solver=ds.solver,
+                                 margin=ds.lmi_margin, tie_break=ds.tie_break)
+    if sol is None:
+        raise InfeasibleDesign(f"envelope of {scheme}: the stability and pole-region LMIs are "
+                               f"infeasible (solver status {status}); relax design.pole_region")
+    t = sol.t
+    rho_max = 1.0 / t
+    env = Envelope(rho_max=rho_max,
+                   bump_height_max_m=params.bump.height * math.sqrt(rho_max / params.rho_bump),
+                   best_peak=math.sqrt(params.rho * t), t_star=t)
+    return env, sol
+
+
+def synthesize(params: Params, scheme: str, mode: str | None = None, *,
+               design_envelope: bool = False) -> Design:
+    """Design, recover and verify the upper controller; design the current loop.
+
+    Parameters
+    ----------
+    params : validated parameters (``params.design`` holds solver and region settings).
+    scheme : "S1", "S2" or "S3".
+    mode : "paper", "rigorous", "hinf" or "printed" (default ``params.design.mode``).
+    design_envelope : in rigorous mode, design for ``envelope_margin * rho_max`` instead of rho.
+
+    Raises
+    ------
+    InfeasibleDesign : no controller satisfies the LMIs; ``err.result`` holds a dict for JSON
+        output (``feasible: false`` and, in rigorous mode, ``envelope``).
+    VerificationError : the recovered controller does not meet what the LMIs promised.
+    """
+    if scheme not in SCHEMES:
+        raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEMES))
+    mode = mode or params.design.mode
+    if mode not in MODES:
+        raise ConfigError("--mode", mode, "allowed one of " + ", ".join(MODES))
+    ds = params.design
+    p = plant(params, scheme)
+    sp: ScaledPlant = scale_plant(p, scaling_for(params))
+    rho = params.rho
+    env = None
+    notes = [MODE_GUARANTEES[mode]]
+    if ds.pole_region.disk_radius > 0 or ds.pole_region.min_decay > 0 or ds.pole_region.max_angle_deg > 0:
+        notes.append("closed-loop pole region imposed (design.pole_region): disk r = "
+                     f"{ds.pole_region.disk_radius:.1f} rad/s, decay {ds.pole_region.min_decay:g} 1/s, "
+                     f"sector {ds.pole_region.max_angle_deg:g} deg; it makes the design unique "
+                     "where the unconstrained optimum is degenerate (NOTES 6) and keeps it samplable")
+    if design_envelope:
+        if mode != "rigorous":
+            raise ConfigError("--design-envelope", True, "allowed only with --mode rigorous")
+        env, _ = envelope(params, scheme)
+        rho = ds.envelope_margin * env.rho_max
+        notes.append(f"designed at the guaranteed envelope: rho = {ds.envelope_margin:g} x rho_max "
+                     f"= {rho:.6g} m^2/s (bump height {params.bump.height * math.sqrt(rho / params.rho_bump):.4f} m)")
+    sol, status = solve_design(sp, mode=mode, rho=rho, peak_form=ds.peak_form, region=ds.pole_region,
+                               solver=ds.solver, margin=ds.lmi_margin, tie_break=ds.tie_break)
+    if sol is None:
+        result: dict = {"scheme": scheme, "mode": mode, "feasible": False, "rho": rho,
+                        "solver": {"name": ds.solver, "status": status}}
+        if mode == "rigorous":
+            env, _ = envelope(params, scheme)
+            result["envelope"] = env.as_dict()
+            raise InfeasibleDesign(
+                f"{scheme} rigorous: infeasible at rho = {rho:.4g} m^2/s (no controller guarantees "
+                f"the constraints); guaranteed envelope: rho_max = {env.rho_max:.4g} m^2/s, i.e. a "
+                f"bump of at most {env.bump_height_max_m * 100:.2f} cm at {params.bump.length:g} m, "
+                f"{params.bump.speed_kmh:g} km/h; best worst-case normalised peak at rho: "
+                f"{env.best_peak:.3f} (use --design-envelope to design for the envelope)", result)
+        if mode == "printed":
+            raise InfeasibleDesign(
+                f"{scheme} printed: the LMIs as printed (eq. 8 with gamma^2 on the z block, eq. 11a "
+                f"with corner I) are infeasible (solver status {status}): they demand ||T_z4||_g < 1, "
+                "which no controller achieves for these parameters; use --mode paper (heuristic) or "
+                "--mode rigorous", result)
+        raise InfeasibleDesign(f"{scheme} {mode}: LMIs infeasible (solver status {status}); relax "
+                               "design.pole_region or the limits", result)
+    ctrl, cond = recover(sol, sp)
+    ver = verify(p, ctrl, rho)
+    gamma = float(sol.gamma)
+    if not ver.stable:
+        raise VerificationError(f"{scheme} {mode}: recovered closed loop is unstable "
+                                f"(max Re = {np.max(ver.closed_loop_poles.real):.3g}); cond(I-XY) = {cond:.3g}")
+    if ver.hinf_norm > gamma * (1 + ds.hinf_tolerance):
+        raise VerificationError(f"{scheme} {mode}: verified H-infinity norm {ver.hinf_norm:.6g} exceeds "
+                                f"gamma = {gamma:.6g} by more than {ds.hinf_tolerance:.1%}")
+    if mode == "rigorous" and np.max(ver.peak_bounds) > 1 + 1e-6:
+        raise VerificationError(f"{scheme} rigorous: verified peak bound {np.max(ver.peak_bounds):.6g} "
+                                f"exceeds 1 at rho = {rho:.4g}")
+    return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=gamma, controller=ctrl,
+                  verification=ver, current_loop=design_current_loop(params),
+                  solver=_solver_info(sol), split_condition=cond, envelope=env, notes=tuple(notes))

@@ -1,0 +1,269 @@
+"""LMI problems of the upper layer in the Scherer-Gahinet-Chilali change of variables.
+
+With the closed-loop Lyapunov matrix P = [[Y, N], [N', *]], P^-1 = [[X, M], [M', *]] and the
+linearising variables (Ah, Bh, Ch, Dh), every closed-loop condition becomes an LMI in
+(X, Y, Ah, Bh, Ch, Dh). The problem is solved in scaled coordinates (stroke by hmax, tyre
+deflection by the static deflection, force by umax, y accordingly; NOTES 7), which leaves every
+norm unchanged because only states, u and y are scaled, never w or z.
+
+Forms (see NOTES 4 and 5):
+
+- ``bounded-real``: [[He(AX + B2 Ch), *, *, *], [Ah + (A + B2 Dh Cy)', He(YA + Bh Cy), *, *],
+  [B1', (Y B1)', -w I, *], [C1 X + D12 Ch, C1 + D12 Dh Cy, D11, -z I]] < 0 with
+  (w, z) = (1, gamma^2) ("z-block", as printed in eq. 8) or (gamma^2, 1) ("w-block").
+- ``peak``: [[X, I, R'], [I, Y, S'], [R, S, T]] > 0 with R = C2 X + D22 Ch, S = C2 + D22 Dh Cy:
+  per channel (T = t_i scalar) or lumped (T = t I).
+- ``D-region``: disk, decay and sector LMIs on (M_P, M_A) = ([[X, I], [I, Y]],
+  [[AX + B2 Ch, A + B2 Dh Cy], [Ah, YA + Bh Cy]]).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from ..errors import ConfigError
+from ..params import Params, PoleRegion
+from ..plant import Plant
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """x = Tx xs, u = su us, y = Ty ys (diagonal scalings, SI per scaled unit)."""
+
+    Tx: np.ndarray
+    su: float
+    Ty: np.ndarray
+
+
+@dataclass(frozen=True)
+class ScaledPlant:
+    A: np.ndarray
+    B1: np.ndarray
+    B2: np.ndarray
+    C1: np.ndarray
+    D11: np.ndarray
+    D12: np.ndarray
+    C2: np.ndarray
+    D22: np.ndarray
+    Cy: np.ndarray
+    scaling: Scaling
+
+
+def scaling_for(params: Params) -> Scaling:
+    """Scales that make the LMI data O(1): stroke/hmax, tyre deflection/static deflection, u/umax."""
+    static_deflection = params.tyre_static_load / params.vehicle.ku
+    Tx = np.diag([params.limits.hmax, 1.0, static_deflection, 1.0])
+    Ty = np.diag([params.limits.hmax, 1.0])
+    return Scaling(Tx=Tx, su=params.limits.umax, Ty=Ty)
+
+
+def scale_plant(p: Plant, s: Scaling) -> ScaledPlant:
+    Ti = np.linalg.inv(s.Tx)
+    return ScaledPlant(
+        A=Ti @ p.A @ s.Tx, B1=Ti @ p.B1, B2=Ti @ p.B2 * s.su, C1=p.C1 @ s.Tx, D11=p.D11,
+        D12=p.D12 * s.su, C2=p.C2 @ s.Tx, D22=p.D22 * s.su, Cy=np.linalg.inv(s.Ty) @ p.Cy @ s.Tx,
+        scaling=s)
+
+
+@dataclass
+class LmiSolution:
+    """Values of the LMI variables (scaled coordinates) and solver facts."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    Ah: np.ndarray
+    Bh: np.ndarray
+    Ch: np.ndarray
+    Dh: np.ndarray
+    gamma: float | None
+    t: float | None
+    status: str
+    solver: str
+    solve_time_s: float
+    max_residual: float
+
+
+_OK = ("optimal", "optimal_inaccurate")
+
+
+def _sym(M: cp.Expression) -> cp.Expression:
+    return (M + M.T) / 2
+
+
+class _Problem:
+    """Builder for one synthesis problem; constraints collected as (name, expression >= 0)."""
+
+    def __init__(self, sp: ScaledPlant, margin: float):
+        n, ny = sp.A.shape[0], sp.Cy.shape[0]
+        self.sp, self.n, self.margin = sp, n, margin
+        self.X = cp.Variable((n, n), symmetric=True, name="X")
+        self.Y = cp.Variable((n, n), symmetric=True, name="Y")
+        self.Ah = cp.Variable((n, n), name="Ah")
+        self.Bh = cp.Variable((n, ny), name="Bh")
+        self.Ch = cp.Variable((1, n), name="Ch")
+        self.Dh = cp.Variable((1, ny), name="Dh")
+        self.psd: list[tuple[str, cp.Expression]] = []  # expressions that must be >= margin I
+
+    def add_psd(self, name: str, M: cp.Expression) -> None:
+        self.psd.append((name, _sym(M)))
+
+    def coupling(self) -> None:
+        n = self.n
+        self.add_psd("XY", cp.bmat([[self.X, np.eye(n)], [np.eye(n), self.Y]]))
+
+    def _MA_MP(self) -> tuple[cp.Expression, cp.Expression]:
+        sp, n = self.sp, self.n
+        MP = cp.bmat([[self.X, np.eye(n)], [np.eye(n), self.Y]])
+        MA = cp.bmat([[sp.A @ self.X + sp.B2 @ self.Ch, sp.A + sp.B2 @ self.Dh @ sp.Cy],
+                      [self.Ah, self.Y @ sp.A + self.Bh @ sp.Cy]])
+        return MA, MP
+
+    def bounded_real(self, w_weight: cp.Expression | float, z_weight: cp.Expression | float) -> None:
+        sp, n = self.sp, self.n
+        X, Y, Ah, Bh, Ch, Dh = self.X, self.Y, self.Ah, self.Bh, self.Ch, self.Dh
+        nw, nz = sp.B1.shape[1], sp.C1.shape[0]
+        m11 = sp.A @ X + X @ sp.A.T + sp.B2 @ Ch + (sp.B2 @ Ch).T
+        m21 = Ah + (sp.A + sp.B2 @ Dh @ sp.Cy).T
+        m22 = sp.A.T @ Y + Y @ sp.A + Bh @ sp.Cy + (Bh @ sp.Cy).T
+        m31 = sp.B1.T
+        m32 = (Y @ sp.B1).T
+        m41 = sp.C1 @ X + sp.D12 @ Ch
+        m42 = sp.C1 + sp.D12 @ Dh @ sp.Cy
+        m43 = sp.D11
+        M = cp.bmat([
+            [m11, m21.T, m31.T, m41.T],
+            [m21, m22, m32.T, m42.T],
+            [m31, m32, -w_weight * np.eye(nw), m43.T],
+            [m41, m42, m43, -z_weight * np.eye(nz)],
+        ])
+        self.add_psd("bounded-real", -M)
+
+    def stability(self) -> None:
+        """Lyapunov stability with unit disturbance gain (eq. 9a): P^-1 >= controllability Gramian."""
+        sp = self.sp
+        MA, MP = self._MA_MP()
+        b = cp.vstack([sp.B1, self.Y @ sp.B1])
+        M = cp.bmat([[MA + MA.T, b], [b.T, -np.eye(sp.B1.shape[1])]])
+        self.add_psd("energy", -M)
+
+    def peak(self, form: str, corner: cp.Expression | float, channels=None) -> None:
+        sp, n = self.sp, self.n
+        R = sp.C2 @ self.X + sp.D22 @ self.Ch
+        S = sp.C2 + sp.D22 @ self.Dh @ sp.Cy
+        I = np.eye(n)
+        if form == "lumped":
+            nc = R.shape[0]
+            self.add_psd("peak", cp.bmat([[self.X, I, R.T], [I, self.Y, S.T],
+                                          [R, S, corner * np.eye(nc)]]))
+            return
+        for i in range(R.shape[0]) if channels is None else channels:
+            ri, si = R[i:i + 1, :], S[i:i + 1, :]
+            c = corner[i] if isinstance(corner, (list, tuple)) else corner
+            self.add_psd(f"peak[{i}]", cp.bmat([[self.X, I, ri.T], [I, self.Y, si.T],
+                                                [ri, si, cp.reshape(c, (1, 1))]]))
+
+    def region(self, reg: PoleRegion) -> None:
+        MA, MP = self._MA_MP()
+        if reg.disk_radius > 0:
+            r = reg.disk_radius
+            self.add_psd("disk", cp.bmat([[r * MP, MA], [MA.T, r * MP]]))
+        if reg.min_decay > 0:
+            self.add_psd("decay", -(MA + MA.T + 2 * reg.min_decay * MP))
+        if reg.max_angle_deg > 0:
+            th = math.radians(reg.max_angle_deg)
+            s, c = math.sin(th), math.cos(th)
+            self.add_psd("sector", -cp.bmat([[s * (MA + MA.T), c * (MA - MA.T)],
+                                              [c * (MA.T - MA), s * (MA + MA.T)]]))
+
+    def regularizer(self) -> cp.Expression:
+        """Tie-breaking term: keeps the optimum unique and the controller variables small."""
+        return (cp.norm(cp.hstack([cp.vec(self.Ah), cp.vec(self.Bh), cp.vec(self.Ch),
+                                   cp.vec(self.Dh)]), 2)
+                + cp.trace(self.X) + cp.trace(self.Y))
+
+    def solve(self, objective: cp.Expression, solver: str) -> tuple[str, float]:
+        cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd]
+        prob = cp.Problem(cp.Minimize(objective), cons)
+        t0 = time.perf_counter()
+        try:
+            if solver == "clarabel":
+                prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
+                           max_iter=300)
+            elif solver == "scs":
+                prob.solve(solver=cp.SCS, eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000,
+                           acceleration_lookback=0)
+            else:
+                raise ConfigError("design.solver", solver, "allowed clarabel or scs")
+        except cp.error.SolverError as exc:
+            return f"solver_error: {exc}".splitlines()[0], time.perf_counter() - t0
+        return str(prob.status), time.perf_counter() - t0
+
+    def residual(self) -> float:
+        """Largest violation of any LMI at the returned point (>= 0; 0 means all hold)."""
+        worst = 0.0
+        for _, M in self.psd:
+            V = np.asarray(M.value)
+            worst = max(worst, -float(np.linalg.eigvalsh((V + V.T) / 2).min()))
+        return max(worst, 0.0)
+
+    def solution(self, status: str, solver: str, dt: float, gamma: float | None,
+                 t: float | None) -> LmiSolution:
+        return LmiSolution(
+            X=np.array(self.X.value), Y=np.array(self.Y.value), Ah=np.array(self.Ah.value),
+            Bh=np.array(self.Bh.value), Ch=np.array(self.Ch.value), Dh=np.array(self.Dh.value),
+            gamma=gamma, t=t, status=status, solver=solver, solve_time_s=dt,
+            max_residual=self.residual())
+
+
+def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, region: PoleRegion,
+                 solver: str, margin: float, tie_break: float) -> tuple[LmiSolution | None, str]:
+    """Minimise gamma for one mode. Returns (solution or None when infeasible, status).
+
+    Modes: ``hinf`` (bounded-real only), ``rigorous`` (z-block gamma^2, peak corners 1/rho),
+    ``paper`` (w-block gamma^2, lumped corner 1), ``printed`` (z-block gamma^2, lumped corner 1).
+    """
+    pb = _Problem(sp, margin)
+    g2 = cp.Variable(name="gamma2", nonneg=True)
+    pb.coupling()
+    if mode == "paper":
+        pb.bounded_real(g2, 1.0)
+        pb.peak("lumped", 1.0)
+    elif mode == "printed":
+        pb.bounded_real(1.0, g2)
+        pb.peak("lumped", 1.0)
+    elif mode == "rigorous":
+        pb.bounded_real(1.0, g2)
+        pb.peak(peak_form, 1.0 / rho)
+    elif mode == "hinf":
+        pb.bounded_real(1.0, g2)
+    else:
+        raise ConfigError("--mode", mode, "allowed one of paper, rigorous, hinf, printed")
+    pb.region(region)
+    status, dt = pb.solve(g2 + tie_break * pb.regularizer(), solver)
+    if status not in _OK:
+        return None, status
+    return pb.solution(status, solver, dt, gamma=math.sqrt(float(g2.value)), t=None), status
+
+
+def solve_envelope(sp: ScaledPlant, *, peak_form: str, region: PoleRegion, solver: str,
+                   margin: float, tie_break: float) -> tuple[LmiSolution | None, str]:
+    """Minimise the common corner t of the peak LMIs with P^-1 >= Gramian (eq. 9a).
+
+    At the optimum t*, c_i P^-1 c_i' <= t* for every channel, so rho_max = 1 / t* is the largest
+    road energy for which every normalised peak is guaranteed <= 1 (NOTES 4).
+    """
+    pb = _Problem(sp, margin)
+    t = cp.Variable(name="t", nonneg=True)
+    pb.coupling()
+    pb.stability()
+    pb.peak(peak_form, t)
+    pb.region(region)
+    status, dt = pb.solve(t + tie_break * 1e-3 * pb.regularizer(), solver)
+    if status not in _OK:
+        return None, status
+    return pb.solution(status, solver, dt, gamma=None, t=float(t.value)), status
