@@ -6,6 +6,7 @@ the continuous controller, its independent verification and the current-loop des
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -200,3 +201,13 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
     return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=gamma, controller=ctrl,
                   verification=ver, current_loop=design_current_loop(params),
                   solver=_solver_info(sol), split_condition=cond, envelope=env, notes=tuple(notes))
+
+
+@functools.lru_cache(maxsize=64)
+def synthesize_cached(params: Params, scheme: str, mode: str | None = None,
+                      design_envelope: bool = False) -> Design:
+    """:func:`synthesize`, memoised on the (hashable, frozen) params: for tests, reports and benches.
+
+    The returned Design shares its arrays with the cache: treat them as read-only.
+    """
+    return synthesize(params, scheme, mode, design_envelope=design_envelope)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -165,7 +166,7 @@ class _Problem:
             ri, si = R[i:i + 1, :], S[i:i + 1, :]
             c = corner[i] if isinstance(corner, (list, tuple)) else corner
             self.add_psd(f"peak[{i}]", cp.bmat([[self.X, I, ri.T], [I, self.Y, si.T],
-                                                [ri, si, cp.reshape(c, (1, 1))]]))
+                                                [ri, si, cp.reshape(c, (1, 1), order="F")]]))
 
     def region(self, reg: PoleRegion) -> None:
         MA, MP = self._MA_MP()
@@ -182,8 +183,8 @@ class _Problem:
 
     def regularizer(self) -> cp.Expression:
         """Tie-breaking term: keeps the optimum unique and the controller variables small."""
-        return (cp.norm(cp.hstack([cp.vec(self.Ah), cp.vec(self.Bh), cp.vec(self.Ch),
-                                   cp.vec(self.Dh)]), 2)
+        return (cp.norm(cp.hstack([cp.vec(self.Ah, order="F"), cp.vec(self.Bh, order="F"), cp.vec(self.Ch, order="F"),
+                                   cp.vec(self.Dh, order="F")]), 2)
                 + cp.trace(self.X) + cp.trace(self.Y))
 
     def solve(self, objective: cp.Expression, solver: str) -> tuple[str, float]:
@@ -191,14 +192,16 @@ class _Problem:
         prob = cp.Problem(cp.Minimize(objective), cons)
         t0 = time.perf_counter()
         try:
-            if solver == "clarabel":
-                prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
-                           max_iter=300)
-            elif solver == "scs":
-                prob.solve(solver=cp.SCS, eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000,
-                           acceleration_lookback=0)
-            else:
-                raise ConfigError("design.solver", solver, "allowed clarabel or scs")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # an inaccurate status is reported, not warned
+                if solver == "clarabel":
+                    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9,
+                               tol_feas=1e-9, max_iter=300)
+                elif solver == "scs":
+                    prob.solve(solver=cp.SCS, eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000,
+                               acceleration_lookback=0)
+                else:
+                    raise ConfigError("design.solver", solver, "allowed clarabel or scs")
         except cp.error.SolverError as exc:
             return f"solver_error: {exc}".splitlines()[0], time.perf_counter() - t0
         return str(prob.status), time.perf_counter() - t0

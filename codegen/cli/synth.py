@@ -1,0 +1,69 @@
+"""`gen-controller synth`: design and verify the upper controller (and the current loop)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from . import add_config_argument
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synth", help="LMI synthesis of the upper controller, verified a posteriori")
+    p.add_argument("--scheme", required=True, help="S1, S2 or S3")
+    p.add_argument("--mode", help="paper | rigorous | hinf | printed (default: design.mode)")
+    p.add_argument("--solver", help="clarabel (default) or scs")
+    p.add_argument("--design-envelope", action="store_true",
+                   help="rigorous mode: design for envelope_margin x the largest guaranteed rho")
+    add_config_argument(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def _summary(d) -> str:
+    v = d.verification
+    lines = [f"scheme {d.scheme}   mode {d.mode}",
+             f"  guarantee          {d.guarantee}",
+             f"  rho                {d.rho:.6g} m^2/s (bump energy {d.params.rho_bump:.6g})",
+             f"  gamma (LMI)        {d.gamma:.6g}",
+             f"  H-inf verified     {v.hinf_norm:.6g} at {v.hinf_frequency:.4g} rad/s",
+             "  peak bounds at rho " + "  ".join(f"{n}={b:.4f}" for n, b in
+                                                 zip(("stroke", "tyre_load", "force"), v.peak_bounds)),
+             f"  closed loop        stable={v.stable}, max |pole| {abs(v.closed_loop_poles).max():.1f} rad/s,"
+             f" slowest decay {-v.closed_loop_poles.real.max():.3g} 1/s",
+             f"  controller poles   max |p| {abs(v.controller_poles).max():.1f} rad/s, "
+             f"max Re {v.controller_poles.real.max():.3g}",
+             f"  cond(I - XY)       {d.split_condition:.3g}",
+             f"  solver             {d.solver['name']} {d.solver['status']} "
+             f"{d.solver['solve_time_s'] * 1e3:.0f} ms, max LMI residual {d.solver['max_lmi_residual']:.2e}",
+             f"  current loop       K = [{d.current_loop.K[0]:.4g} V/A, {d.current_loop.K[1]:.4g} V/(A s)],"
+             f" poles {', '.join(f'{p:.4g}' for p in d.current_loop.poles)}"]
+    if d.envelope is not None:
+        e = d.envelope
+        lines.append(f"  envelope           rho_max {e.rho_max:.4g} m^2/s, bump <= {e.bump_height_max_m:.4f} m")
+    for n in d.notes[1:]:
+        lines.append(f"  note               {n}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .. import params as P
+    from ..errors import InfeasibleDesign
+    from ..synthesis import synthesize
+
+    prm = P.load(args.config)
+    if args.solver:
+        prm = P.override(prm, "design", solver=args.solver)
+    try:
+        d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
+    except InfeasibleDesign as err:
+        if args.json and isinstance(err.result, dict):
+            print(json.dumps(err.result, indent=2))
+        raise
+    if args.json:
+        json.dump(d.to_json(), sys.stdout, indent=2)
+        print()
+    else:
+        print(_summary(d))
+    return 0
