@@ -46,8 +46,9 @@ def recover(sol: LmiSolution, sp: ScaledPlant) -> tuple[StateSpace, float]:
     Ck = (sol.Ch - Dk @ Cy @ X) @ Mti
     Bk = Ni @ (sol.Bh - Y @ B2 @ Dk)
     Ak = Ni @ (sol.Ah - Y @ (A + B2 @ Dk @ Cy) @ X) @ Mti - Bk @ Cy @ X @ Mti - Ni @ Y @ B2 @ Ck
-    # back to SI: us = Cks xi + Dks ys, ys = Ty^-1 y, u = su us
+    # back to SI units: us = Cks xi + Dks ys, ys = Ty^-1 y, u = su us
     s = sp.scaling
     Tyi = np.linalg.inv(s.Ty)
-    ctrl = StateSpace(A=Ak, B=Bk @ Tyi, C=s.su * Ck, D=s.su * Dk @ Tyi)
+    # and back to real time: dxi/dt = omega (Aks xi + Bks ys)
+    ctrl = StateSpace(A=s.omega * Ak, B=s.omega * Bk @ Tyi, C=s.su * Ck, D=s.su * Dk @ Tyi)
     return ctrl, cond
