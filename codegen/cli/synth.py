@@ -49,12 +49,19 @@ def _summary(d) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
-    from ..errors import InfeasibleDesign
-    from ..synthesis import synthesize
+    from ..errors import ConfigError, InfeasibleDesign
+    from ..plant import SCHEMES
+    from ..synthesis.design import MODES
 
-    prm = P.load(args.config)
+    prm = P.load(args.config)  # validate everything before the (slow) solver import
     if args.solver:
         prm = P.override(prm, "design", solver=args.solver)
+    if args.scheme not in SCHEMES:
+        raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEMES))
+    if args.mode is not None and args.mode not in MODES:
+        raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(MODES))
+    from ..synthesis import synthesize
+
     try:
         d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
     except InfeasibleDesign as err:

@@ -210,7 +210,7 @@ class _Problem:
                     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9,
                                tol_feas=1e-9, max_iter=300)
                 elif solver == "scs":
-                    prob.solve(solver=cp.SCS, eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000,
+                    prob.solve(solver=cp.SCS, eps_abs=1e-6, eps_rel=1e-6, max_iters=50_000,
                                acceleration_lookback=0)
                 else:
                     raise ConfigError("design.solver", solver, "allowed clarabel or scs")

@@ -1,0 +1,74 @@
+"""Parameters: defaults from the paper, TOML overrides, one-line validation errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from codegen import params as P
+from codegen.errors import ConfigError
+
+
+def test_defaults_are_the_papers_tables():
+    p = P.load(None)
+    assert (p.vehicle.ms, p.vehicle.mu, p.vehicle.ku, p.vehicle.ks, p.vehicle.cs) == (320, 40, 200000, 18000, 1000)
+    assert (p.limits.hmax, p.limits.umax) == (0.08, 1000)
+    assert (p.motor.supply_voltage, p.motor.resistance, p.motor.inductance, p.motor.phi) == (48, 0.92, 0.3, 90)
+    assert p.tyre_static_load == pytest.approx((320 + 40) * 9.8)
+    # bump energy Am^2 pi^2 V / (2 L) (NOTES 4): 0.0822 m^2/s
+    assert p.rho_bump == pytest.approx(0.1**2 * math.pi**2 * (30 / 3.6) / 10, rel=1e-12)
+    assert p.rho_bump == pytest.approx(0.0822, abs=1e-4)
+
+
+def test_toml_overrides_a_subset(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[vehicle]\nms = 350\n[design.pole_region]\ndisk_radius = 900.0\n")
+    p = P.load(f)
+    assert p.vehicle.ms == 350.0 and p.vehicle.mu == 40.0
+    assert p.design.pole_region.disk_radius == 900.0
+    assert p.digest() != P.load(None).digest()
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[vehicle]\nms = -320\n", "vehicle.ms"),
+    ("[vehicle]\nms = nan\n", "vehicle.ms"),
+    ("[vehicle]\nmass = 320\n", "vehicle.mass"),
+    ("[limits]\nhmax = 80\n", "limits.hmax"),
+    ("[vehicle]\nks = \"stiff\"\n", "vehicle.ks"),
+    ("[chassis]\nms = 1\n", "chassis"),
+    ("[design]\nmode = \"best\"\n", "design.mode"),
+    ("[motor]\nresistance = 0\n", "motor.resistance"),
+    ("[motor]\ninductance = inf\n", "motor.inductance"),
+    ("[sampling]\nrate_upper = 1000\nrate_lower = 1500\n", "sampling.rate_lower"),
+    ("[design.pole_region]\nmax_angle_deg = 95\n", "design.pole_region.max_angle_deg"),
+    ("[road]\niso_class = \"Z\"\n", "road.iso_class"),
+    ("[road]\nseed = 1.5\n", "road.seed"),
+    ("[sampling]\ndelay = 1\n", "sampling.delay"),
+    ("vehicle = 3\n", "vehicle"),
+])
+def test_bad_field_is_named_with_value_and_range(tmp_path, text, field):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        P.load(f)
+    msg = str(ei.value)
+    assert "\n" not in msg
+    assert msg.startswith(field + " = ")
+    assert "allowed" in msg or "must be" in msg
+
+
+def test_invalid_toml_and_missing_file(tmp_path):
+    f = tmp_path / "x.toml"
+    f.write_text("[vehicle\nms=1")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        P.load(f)
+    with pytest.raises(ConfigError, match="cannot be read"):
+        P.load(tmp_path / "nope.toml")
+
+
+def test_override_validates():
+    p = P.load(None)
+    assert P.override(p, "design.pole_region", disk_radius=0.0).design.pole_region.disk_radius == 0.0
+    with pytest.raises(ConfigError, match="limits.hmax"):
+        P.override(p, "limits", hmax=80.0)

@@ -1,0 +1,171 @@
+"""Upper synthesis, checked independently of the LMI variables.
+
+The H-infinity norm is recomputed here by a different method than the package's Hamiltonian
+bisection: SLICOT AB13DD (through slycot) and a dense frequency sweep refined by a bounded scalar
+search; the closed loop is formed with python-control's LFT, not with the package's code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy.optimize import minimize_scalar
+from scipy.signal import lsim
+
+from codegen import params as P
+from codegen.errors import InfeasibleDesign
+from codegen.plant import plant
+from codegen.synthesis import synthesize, synthesize_cached
+
+
+def lft_closed_loop(prm, scheme, k):
+    """w -> [z; z4] of the plant closed with controller k, via python-control (independent)."""
+    p = plant(prm, scheme)
+    C = np.vstack([p.C1, p.C2, p.Cy])
+    D = np.block([[p.D11, p.D12], [p.D21, p.D22], [p.Dy, np.zeros((2, 1))]])
+    G = control.ss(p.A, np.hstack([p.B1, p.B2]), C, D)
+    K = control.ss(k.A, k.B, k.C, k.D)
+    cl = G.lft(K, nu=1, ny=2)
+    return cl, p.C1.shape[0]
+
+
+def sweep_hinf(sys) -> float:
+    A, B, C, D = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
+    sv = lambda w: np.linalg.svd(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D, compute_uv=False)[0]
+    ws = np.logspace(-2, 5, 4000)
+    vals = np.array([sv(w) for w in ws])
+    i = int(np.argmax(vals))
+    lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
+    r = minimize_scalar(lambda w: -sv(w), bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
+    return max(vals[i], -r.fun)
+
+
+def slicot_hinf(sys) -> float:
+    from slycot import ab13dd
+    A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    gpeak, fpeak = ab13dd("C", "I", "N", "D", n, m, p, A, np.eye(n), B, C, D, tol=1e-10)
+    return float(gpeak)
+
+
+@pytest.mark.parametrize("mode", ["paper", "hinf"])
+@pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
+def test_feasible_verified_and_independently_checked(default_params, scheme, mode):
+    d = synthesize_cached(default_params, scheme, mode)
+    cl, nz = lft_closed_loop(default_params, scheme, d.controller)
+    clz = cl[:nz, :]
+    assert np.max(np.linalg.eigvals(cl.A).real) < 0, "closed loop unstable"
+    h_sweep = sweep_hinf(clz)
+    h_slicot = slicot_hinf(clz)
+    assert h_slicot == pytest.approx(h_sweep, rel=1e-6)
+    assert h_sweep <= d.gamma * (1 + 1e-3)
+    assert d.verification.hinf_norm == pytest.approx(h_slicot, rel=1e-6)
+    # generalized-H2 from a Gramian computed here
+    A4, B4, C4 = (np.asarray(m) for m in (cl.A, cl.B, cl[nz:nz + 3, :].C))
+    W = sla.solve_continuous_lyapunov(A4, -B4 @ B4.T)
+    g = np.sqrt(np.diag(C4 @ W @ C4.T))
+    assert np.allclose(d.verification.gh2_norms, g, rtol=1e-6)
+    assert d.solver["status"] in ("optimal", "optimal_inaccurate")
+
+
+def test_s1_hinf_sits_on_the_invariant_point_limit(default_params):
+    """NOTES 6: gamma of S1 cannot go below w0 mu / ms, and the optimum reaches it."""
+    v = default_params.vehicle
+    limit = math.sqrt(v.ku / v.mu) * v.mu / v.ms
+    d = synthesize_cached(default_params, "S1", "hinf")
+    assert limit * (1 - 1e-6) <= d.verification.hinf_norm <= limit * (1 + 2e-3)
+
+
+def test_paper_mode_is_labelled_heuristic(default_params):
+    d = synthesize_cached(default_params, "S1", "paper")
+    assert "heuristic" in d.guarantee and "guarantees nothing" in d.guarantee
+    # the bound it does give: ||T_z4||_g < gamma (NOTES 5)
+    assert np.max(d.verification.gh2_norms) < d.gamma
+
+
+def test_printed_form_is_reported_infeasible(default_params):
+    with pytest.raises(InfeasibleDesign, match="as printed"):
+        synthesize(default_params, "S1", "printed")
+
+
+def test_rigorous_infeasible_with_envelope(default_params):
+    with pytest.raises(InfeasibleDesign) as ei:
+        synthesize(default_params, "S1", "rigorous")
+    res = ei.value.result
+    assert res["feasible"] is False
+    env = res["envelope"]
+    # NOTES 4: best worst-case peak about 1.9, guaranteed bump about 5 cm
+    assert 1.7 < env["best_peak"] < 2.1
+    assert 0.04 < env["bump_height_max_m"] < 0.06
+    assert env["bump_height_max_m"] == pytest.approx(
+        0.1 * math.sqrt(env["rho_max"] / default_params.rho_bump), rel=1e-12)
+    assert env["best_peak"] == pytest.approx(math.sqrt(default_params.rho_bump / env["rho_max"]), rel=1e-9)
+
+
+def bump_velocity(height, length, speed, t):
+    """Road velocity of the bump (Am/2)(1 - cos(2 pi l / L)), computed here, not by codegen.road."""
+    l = speed * t
+    w = height / 2 * (2 * math.pi / length) * np.sin(2 * math.pi * l / length) * speed
+    return np.where((l >= 0) & (l <= length), w, 0.0)
+
+
+def test_rigorous_at_envelope_keeps_bump_peaks_below_one(default_params):
+    d = synthesize_cached(default_params, "S1", "rigorous", True)
+    assert np.max(d.verification.peak_bounds) <= 1 + 1e-6
+    height = default_params.bump.height * math.sqrt(d.rho / default_params.rho_bump)
+    cl, nz = lft_closed_loop(default_params, "S1", d.controller)
+    t = np.linspace(0, 3.0, 30001)
+    w = bump_velocity(height, default_params.bump.length, default_params.bump_speed, t)
+    s4 = cl[nz:nz + 3, :]
+    _, z, _ = lsim((s4.A, s4.B, s4.C, s4.D), w, t)
+    # energy of that input is the design rho
+    assert np.trapezoid(w**2, t) == pytest.approx(d.rho, rel=1e-3)
+    peaks = np.max(np.abs(z), axis=0)
+    assert np.all(peaks <= 1.0), peaks
+    # and the constraint actually binds somewhere near the limit (the test could fail)
+    assert np.max(peaks) > 0.5
+
+
+def test_rigorous_beyond_envelope_never_returns_a_design(default_params):
+    from codegen.errors import UserError
+    d = synthesize_cached(default_params, "S1", "rigorous", True)
+    rho_max = d.envelope.rho_max
+    with pytest.raises(InfeasibleDesign):
+        synthesize(P.override(default_params, "design", rho=1.1 * rho_max), "S1", "rigorous")
+    # just beyond the boundary the solver may claim success; verification must then refuse it
+    with pytest.raises(UserError):
+        synthesize(P.override(default_params, "design", rho=1.03 * rho_max), "S1", "rigorous")
+
+
+def test_reproducible_to_nine_digits(default_params):
+    a = synthesize(default_params, "S2", "paper")
+    b = synthesize(default_params, "S2", "paper")
+    for k in "ABCD":
+        x, y = getattr(a.controller, k), getattr(b.controller, k)
+        assert np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.max(np.abs(x)))
+
+
+def test_pole_region_is_respected(default_params):
+    prm = P.override(default_params, "design.pole_region", disk_radius=800.0, min_decay=2.0)
+    d = synthesize(prm, "S1", "hinf")
+    poles = d.verification.closed_loop_poles
+    assert np.max(np.abs(poles)) <= 800.0 * (1 + 1e-6)
+    assert np.max(poles.real) <= -2.0 * (1 - 1e-6)
+    assert d.split_condition >= 1.0
+
+
+def test_scs_is_selectable(default_params):
+    prm = P.override(default_params, "design", solver="scs")
+    try:
+        d = synthesize(prm, "S1", "hinf")
+    except Exception as exc:  # SCS may fail verification; it must do so loudly and in one line
+        from codegen.errors import VerificationError
+        assert isinstance(exc, VerificationError) and "\n" not in str(exc)
+    else:
+        assert d.solver["name"] == "scs"
+        assert d.verification.hinf_norm <= d.gamma * (1 + 1e-3)
