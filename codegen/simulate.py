@@ -1,0 +1,634 @@
+"""Closed-loop simulation of the two-layer regenerative suspension.
+
+Loop: quarter car + motor electrics (plant) <- terminal voltage U <- lower current loop <- current
+reference i_ref <- upper controller <- y = [stroke, body velocity].
+
+Controller protocol (the generated C, wrapped by ctypes, implements the same)
+-----------------------------------------------------------------------------
+upper : attribute ``ts`` (s), ``reset()``, ``step(y) -> i_ref``; ``y`` is an ndarray of shape (2,)
+    [stroke m, body velocity m/s]; the return is the current reference (A), already limited to
+    +/- ``params.i_max`` (force limit umax / phi). ``None`` means i_ref = 0 (passive references).
+    :class:`ContinuousUpper` (``ts = None``) is the continuous controller itself, integrated exactly
+    with the plant; its output is read at every lower sample.
+lower : attribute ``ts`` (s), ``reset()``, ``step(i_ref, i_meas) -> U`` (V, within +/- supply).
+
+Timing (deterministic, identical for every controller object): ``simulate`` calls ``reset()`` on
+both, then at every lower instant t_k = k ts_lower, k = 0, 1, ...: if k is a multiple of
+ts_upper / ts_lower (an integer), ``i_ref = upper.step(y(t_k))`` (held until the next upper
+instant); then ``U = lower.step(i_ref, I(t_k))`` (it sees the latest i_ref, no computation delay --
+use ``sampling.delay`` to model one); U is held over [t_k, t_k + ts_lower). The road velocity is the
+exact average over each plant step (:meth:`codegen.road.Road.velocity_avg`).
+
+Reference controllers: :class:`DiscreteUpper` (the sampled upper controller the C runs),
+:class:`ContinuousUpper`, :class:`DiscreteLower` (wraps :func:`codegen.current_loop.current_loop_step`),
+:class:`OpenCircuit` (``passive``: motor terminals open, I = 0, u = 0) and :class:`ShortCircuit`
+(``passive-short``: U = 0, electromagnetic damping phi^2 / R through the L dynamics).
+
+Integration: exact discretization
+---------------------------------
+Between two plant samples the plant (4 mechanical states + current, plus the states of a continuous
+upper controller) is linear with U and w constant, so x_{k+1} = Phi x_k + G_U U_k + G_w w_k with
+Phi = expm(A h) etc. computed once by one block matrix exponential. This is exact for any step h
+(no truncation error, stable whatever the stiffness: the current-loop/back-EMF coupling and the
+controller's 1 000-2 000 rad/s poles (NOTES 8) need no small step); the plant step is ts_lower /
+``substeps``, and refining it only resolves the road and the metrics' sampling more finely
+(halving it changes every metric by far less than 0.5 %, a tested property). Energies are integrated
+exactly too (:mod:`codegen.energy`, Van Loan quadrature).
+
+Engines: the loop over samples runs in a small C kernel compiled once at run time with the system C
+compiler (``engine="c"``; ~1 000x real time) whenever both controllers are the reference classes
+above; any other controller objects (e.g. generated C wrapped by ctypes) run in the Python loop
+(``engine="python"``), which performs the same operations at the same instants. ``engine="auto"``
+picks the kernel when it can.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import energy as E
+from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step, design_current_loop
+from .discretize import DiscreteStateSpace, discretize_controller
+from .errors import ConfigError, UserError
+from .params import Params
+from .plant import quarter_car
+from .road import Road
+from .synthesis.recover import StateSpace
+
+SCHEME_CHOICES = ("S1", "S2", "S3", "passive", "passive-short")
+
+__all__ = ["DiscreteUpper", "ContinuousUpper", "DiscreteLower", "OpenCircuit", "ShortCircuit",
+           "SimResult", "simulate", "metrics", "controllers", "run", "SCHEME_CHOICES"]
+
+metrics = E.metrics
+
+
+# ---- reference controllers --------------------------------------------------------------------
+
+class DiscreteUpper:
+    """Sampled upper controller: u = Cd xi + Dd y, xi <- Ad xi + Bd y; i_ref = clip(u / phi, +-i_max).
+
+    Parameters
+    ----------
+    dss : :class:`~codegen.discretize.DiscreteStateSpace` (y [m, m/s] in, force N out, ``dss.ts``).
+    params : gives phi (N/A) and i_max (A).
+    """
+
+    def __init__(self, dss: DiscreteStateSpace, params: Params):
+        self.dss = dss
+        self.ts = float(dss.ts)
+        self.Ad = np.ascontiguousarray(dss.Ad, float)
+        self.Bd = np.ascontiguousarray(dss.Bd, float)
+        self.Cd = np.ascontiguousarray(np.asarray(dss.Cd, float).reshape(-1))
+        self.Dd = np.ascontiguousarray(np.asarray(dss.Dd, float).reshape(-1))
+        self.phi = params.motor.phi
+        self.i_max = params.i_max
+        self.xi = np.zeros(self.Ad.shape[0])
+
+    def reset(self) -> None:
+        self.xi = np.zeros(self.Ad.shape[0])
+
+    def step(self, y: np.ndarray) -> float:
+        u = float(self.Cd @ self.xi + self.Dd @ y)
+        self.xi = self.Ad @ self.xi + self.Bd @ y
+        return min(max(u / self.phi, -self.i_max), self.i_max)
+
+
+class ContinuousUpper:
+    """The continuous upper controller, integrated exactly with the plant (``ts = None``).
+
+    i_ref = clip((C xi + D y) / phi, +-i_max) is read at every lower-loop sample.
+    """
+
+    ts = None
+
+    def __init__(self, ctrl: StateSpace, params: Params):
+        self.ctrl = ctrl
+        self.phi = params.motor.phi
+        self.i_max = params.i_max
+
+    def reset(self) -> None:  # state lives in the simulator's augmented plant
+        pass
+
+    def output(self, xi: np.ndarray, y: np.ndarray) -> float:
+        u = float(self.ctrl.C.reshape(-1) @ xi + self.ctrl.D.reshape(-1) @ y)
+        return min(max(u / self.phi, -self.i_max), self.i_max)
+
+
+class DiscreteLower:
+    """Discrete current loop (:func:`codegen.current_loop.current_loop_step`) at ``design.ts``."""
+
+    def __init__(self, design: CurrentLoopDesign):
+        self.design = design
+        self.ts = float(design.ts)
+        self.u_max = design.u_max
+        self.state = CurrentLoopState()
+
+    def reset(self) -> None:
+        self.state = CurrentLoopState()
+
+    def step(self, i_ref: float, i_meas: float) -> float:
+        return current_loop_step(self.design, self.state, i_ref, i_meas)[0]
+
+
+class OpenCircuit:
+    """``passive``: motor terminals open; I = 0, so u = 0 (the terminal voltage is the back-EMF)."""
+
+    open_circuit = True
+
+    def __init__(self, ts: float):
+        self.ts = float(ts)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, i_ref: float, i_meas: float) -> float:
+        return 0.0
+
+
+class ShortCircuit:
+    """``passive-short``: terminals shorted, U = 0; damping phi^2 / R through the motor's L."""
+
+    def __init__(self, ts: float):
+        self.ts = float(ts)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, i_ref: float, i_meas: float) -> float:
+        return 0.0
+
+
+def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str = "discrete",
+                design_envelope: bool = False):
+    """(upper, lower, design) for a scheme: S1/S2/S3 from :func:`synthesize_cached`, or a passive one.
+
+    ``upper``: "discrete" (``params.sampling`` rate, method, prewarp, delay) or "continuous".
+    ``design`` is None for the passive references. Raises InfeasibleDesign if there is no design.
+    """
+    ts_l = 1.0 / params.sampling.rate_lower
+    if scheme == "passive":
+        return None, OpenCircuit(ts_l), None
+    if scheme == "passive-short":
+        return None, ShortCircuit(ts_l), None
+    if scheme not in SCHEME_CHOICES:
+        raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
+    from .synthesis import synthesize_cached
+    design = synthesize_cached(params, scheme, mode, design_envelope)
+    if upper == "continuous":
+        up = ContinuousUpper(design.controller, params)
+    elif upper == "discrete":
+        s = params.sampling
+        up = DiscreteUpper(discretize_controller(design.controller, 1.0 / s.rate_upper, s.method,
+                                                 s.prewarp_hz, s.delay), params)
+    else:
+        raise ConfigError("upper", upper, "allowed discrete or continuous")
+    return up, DiscreteLower(design.current_loop), design
+
+
+# ---- result ----------------------------------------------------------------------------------
+
+@dataclass
+class SimResult:
+    """Time series of one run (SI units). Plant samples: n = n_lower * substeps + 1 points.
+
+    t (n,) s; states (n, 4) [stroke m, body velocity m/s, tyre deflection m, wheel velocity m/s];
+    current (n,) A; voltage (n,) V and i_ref (n,) A held over the step that starts at each sample
+    (last value repeated); road_velocity (n,) m/s likewise; lower_* (n_lower,) at the lower
+    instants: i_ref, measured current, U. Derived: force, z4, body_acc, powers, energies.
+    """
+
+    params: Params
+    road: Road
+    label: str
+    t: np.ndarray
+    states: np.ndarray
+    current: np.ndarray
+    voltage: np.ndarray
+    i_ref: np.ndarray
+    road_velocity: np.ndarray
+    lower_i_ref: np.ndarray
+    lower_i_meas: np.ndarray
+    lower_u: np.ndarray
+    ts_lower: float
+    ts_upper: float | None
+    substeps: int
+    open_circuit: bool
+    engine: str
+    tracks_reference: bool = True
+    step_energy: dict = field(default_factory=dict)
+
+    @property
+    def h(self) -> float:
+        return self.ts_lower / self.substeps
+
+    @property
+    def force(self) -> np.ndarray:
+        """Actuator force u = phi I (N), +u on the sprung mass."""
+        return self.params.motor.phi * self.current
+
+    @property
+    def suspension_velocity(self) -> np.ndarray:
+        return self.states[:, 1] - self.states[:, 3]
+
+    @property
+    def z4(self) -> np.ndarray:
+        """(n, 3) normalised constraint outputs [stroke / hmax, ku (xu - xg) / F_static, u / umax]."""
+        p = self.params
+        return np.column_stack([self.states[:, 0] / p.limits.hmax,
+                                p.vehicle.ku * self.states[:, 2] / p.tyre_static_load,
+                                self.force / p.limits.umax])
+
+    @property
+    def body_acc(self) -> np.ndarray:
+        """ddxs (m/s^2) = A[1] x + u / ms."""
+        A, _, B2 = quarter_car(self.params)
+        return self.states @ A[1] + B2[1, 0] * self.force
+
+    @property
+    def powers(self) -> dict[str, np.ndarray]:
+        """Instantaneous powers (W) at the samples: mech_in (-u v), copper, terminal (-U I),
+        regen (-u v - R I^2, NOTES 3) and eq25 (u v - R I^2, as printed)."""
+        uv = self.force * self.suspension_velocity
+        cu = self.params.motor.resistance * self.current ** 2
+        return {"mech_in": -uv, "copper": cu, "terminal": -self.voltage * self.current,
+                "regen": -uv - cu, "eq25": uv - cu}
+
+    @property
+    def energy(self) -> dict[str, np.ndarray]:
+        """Cumulative energies (J) at the samples, exact quadrature: mech_in, copper, terminal."""
+        return {k: np.concatenate([[0.0], np.cumsum(v)]) for k, v in self.step_energy.items()}
+
+    @property
+    def energy_totals(self) -> dict[str, float]:
+        L = self.params.motor.inductance
+        tot = {k: float(np.sum(v)) for k, v in self.step_energy.items()}
+        tot["magnetic_change"] = 0.5 * L * (self.current[-1] ** 2 - self.current[0] ** 2)
+        return tot
+
+
+# ---- C kernel ---------------------------------------------------------------------------------
+
+_KERNEL_SRC = r"""
+/* Fixed-step loop of the two-layer closed loop; mirrors simulate._python_loop operation by operation. */
+#include <math.h>
+static double clip(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
+            const double *Phi, const double *Gu, const double *Gw, const double *w,
+            int upper, int nk, const double *Ak, const double *Bk, const double *Ck, const double *Dk,
+            double *xk, double *iref_hold, double phi, double i_max,
+            int lower, double k1, double k2, double ts, double kaw, double umax, int aw,
+            double *sigma, double *s, double *out_x, double *out_u, double *out_iref, double *out_imeas)
+{
+    double snew[64], xnew[64];
+    if (np_ > 64 || nk > 64) return -1;
+    for (int k = 0; k < n_lower; ++k) {
+        double y0 = s[0], y1 = s[1], i_meas = s[4], U;
+        if (upper == 1) {
+            if ((k0 + k) % ratio == 0) {
+                double u = 0.0;
+                for (int j = 0; j < nk; ++j) u += Ck[j] * xk[j];
+                u += Dk[0] * y0 + Dk[1] * y1;
+                for (int i = 0; i < nk; ++i) {
+                    double a = 0.0;
+                    for (int j = 0; j < nk; ++j) a += Ak[i * nk + j] * xk[j];
+                    xnew[i] = a + (Bk[2 * i] * y0 + Bk[2 * i + 1] * y1);
+                }
+                for (int i = 0; i < nk; ++i) xk[i] = xnew[i];
+                *iref_hold = clip(u / phi, -i_max, i_max);
+            }
+        } else if (upper == 2) {
+            double u = 0.0;
+            for (int j = 0; j < nk; ++j) u += Ck[j] * s[5 + j];
+            u += Dk[0] * y0 + Dk[1] * y1;
+            *iref_hold = clip(u / phi, -i_max, i_max);
+        } else {
+            *iref_hold = 0.0;
+        }
+        double i_ref = *iref_hold;
+        if (lower == 2) {
+            double u_unsat = -k1 * i_meas - k2 * (*sigma);
+            U = clip(u_unsat, -umax, umax);
+            int sat = U != u_unsat;
+            double e = i_meas - i_ref;
+            if (aw == 1) {
+                *sigma += ts * (e + kaw * (u_unsat - U));
+            } else if (aw == 2) {
+                int pushing = sat && ((u_unsat > umax && e < 0) || (u_unsat < -umax && e > 0));
+                if (!pushing) *sigma += ts * e;
+            } else {
+                *sigma += ts * e;
+            }
+        } else if (lower == 0) {
+            U = phi * (s[1] - s[3]);          /* open circuit: terminal voltage = back-EMF */
+        } else {
+            U = 0.0;
+        }
+        out_u[k] = U;
+        out_iref[k] = i_ref;
+        out_imeas[k] = i_meas;
+        double Uin = lower == 0 ? 0.0 : U;
+        for (int m = 0; m < m_sub; ++m) {
+            double wk = w[k * m_sub + m];
+            for (int i = 0; i < np_; ++i) {
+                double a = 0.0;
+                for (int j = 0; j < np_; ++j) a += Phi[i * np_ + j] * s[j];
+                snew[i] = a + (Gu[i] * Uin + Gw[i] * wk);
+            }
+            for (int i = 0; i < np_; ++i) s[i] = snew[i];
+            double *o = out_x + 5 * (k * m_sub + m);
+            for (int i = 0; i < 5; ++i) o[i] = s[i];
+        }
+    }
+    return 0;
+}
+"""
+
+_kernel = None
+_kernel_error: str | None = None
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    d = Path(base) / "regen-suspension-codegen"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    d = Path(tempfile.gettempdir()) / f"regen-suspension-codegen-{os.getuid()}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _load_kernel():
+    """Compile (once, cached by source hash) and load the C kernel; None if no compiler works."""
+    global _kernel, _kernel_error
+    if _kernel is not None or _kernel_error is not None:
+        return _kernel
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+    if cc is None:
+        _kernel_error = "no C compiler found (install gcc: scripts/setup.sh)"
+        return None
+    tag = hashlib.sha256((_KERNEL_SRC + cc).encode()).hexdigest()[:16]
+    so = _cache_dir() / f"simkernel-{tag}.so"
+    try:
+        if not so.exists():
+            with tempfile.TemporaryDirectory() as td:
+                src = Path(td) / "simkernel.c"
+                src.write_text(_KERNEL_SRC)
+                tmp_so = so.parent / f".{so.name}.{os.getpid()}.tmp"
+                subprocess.run([cc, "-O2", "-std=c99", "-fPIC", "-shared", "-o", str(tmp_so), str(src)],
+                               check=True, capture_output=True, text=True)
+                os.replace(tmp_so, so)
+        lib = ctypes.CDLL(str(so))
+    except (OSError, subprocess.CalledProcessError) as exc:
+        detail = getattr(exc, "stderr", "") or str(exc)
+        _kernel_error = f"cannot build the simulation kernel with {cc}: {detail.strip()[:200]}"
+        return None
+    D = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+    I, L, F = ctypes.c_int, ctypes.c_long, ctypes.c_double
+    lib.sim_run.restype = I
+    lib.sim_run.argtypes = [I, I, I, L, I, D, D, D, D, I, I, D, D, D, D, D, D, F, F,
+                            I, F, F, F, F, F, I, D, D, D, D, D, D]
+    _kernel = lib
+    return lib
+
+
+def kernel_available() -> bool:
+    return _load_kernel() is not None
+
+
+# ---- simulation --------------------------------------------------------------------------------
+
+def _plant_matrices(params: Params, upper, open_circuit: bool, h: float):
+    """Exact discretization at step h of the plant [x(4), I] (+ continuous controller states)."""
+    F7 = E.plant_generator(params, open_circuit)
+    A5, Bu, Bw = F7[:5, :5], F7[:5, 5], F7[:5, 6]
+    if isinstance(upper, ContinuousUpper):
+        k = upper.ctrl
+        nk = k.A.shape[0]
+        Cy = np.zeros((2, 5))
+        Cy[0, 0] = Cy[1, 1] = 1.0
+        A = np.block([[A5, np.zeros((5, nk))], [k.B @ Cy, k.A]])
+        Bu = np.concatenate([Bu, np.zeros(nk)])
+        Bw = np.concatenate([Bw, np.zeros(nk)])
+    else:
+        A = A5
+    n = A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n] = A
+    M[:n, n] = Bu
+    M[:n, n + 1] = Bw
+    Ed = sla.expm(M * h)
+    return (np.ascontiguousarray(Ed[:n, :n]), np.ascontiguousarray(Ed[:n, n]),
+            np.ascontiguousarray(Ed[:n, n + 1]), F7)
+
+
+def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_circuit, phi,
+                 s, hold, out_x, out_u, out_iref, out_imeas):
+    """Generic loop for any controller objects (same instants and operations as the C kernel)."""
+    is_cont = isinstance(upper, ContinuousUpper)
+    for k in range(n_lower):
+        y = np.array([s[0], s[1]])
+        i_meas = float(s[4])
+        if upper is None:
+            hold[0] = 0.0
+        elif is_cont:
+            hold[0] = upper.output(s[5:], y)
+        elif (k0 + k) % ratio == 0:
+            hold[0] = float(upper.step(y))
+        i_ref = hold[0]
+        if open_circuit:
+            U = phi * (s[1] - s[3])
+            u_in = 0.0
+        else:
+            U = float(lower.step(i_ref, i_meas))
+            u_in = U
+        out_u[k], out_iref[k], out_imeas[k] = U, i_ref, i_meas
+        base = k * m_sub
+        for m in range(m_sub):
+            s = Phi @ s + (Gu * u_in + Gw * w[base + m])
+            out_x[base + m] = s[:5]
+    return s
+
+
+def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_circuit, phi, i_max,
+            s, hold, out_x, out_u, out_iref, out_imeas, xk, sigma):
+    dummy = np.zeros(4)
+    if upper is None:
+        ukind, nk, Ak, Bk, Ck, Dk = 0, 0, dummy, dummy, dummy, dummy
+    elif isinstance(upper, ContinuousUpper):
+        c = upper.ctrl
+        ukind, nk = 2, c.A.shape[0]
+        Ak, Bk = np.ascontiguousarray(c.A, float), np.ascontiguousarray(c.B, float)
+        Ck, Dk = np.ascontiguousarray(c.C.reshape(-1), float), np.ascontiguousarray(c.D.reshape(-1), float)
+    else:
+        ukind, nk, Ak, Bk, Ck, Dk = 1, upper.Ad.shape[0], upper.Ad, upper.Bd, upper.Cd, upper.Dd
+    if isinstance(lower, DiscreteLower):
+        d = lower.design
+        aw = {"back-calculation": 1, "clamping": 2}.get(d.anti_windup, 0)
+        lkind, k1, k2, ts, kaw, umax = 2, float(d.Kd[0]), float(d.Kd[1]), d.ts, d.kaw_d, d.u_max
+    else:
+        lkind, k1, k2, ts, kaw, umax, aw = (0 if open_circuit else 1), 0.0, 0.0, 0.0, 0.0, 0.0, 0
+    rc = lib.sim_run(n_lower, m_sub, ratio, k0, s.size, Phi, Gu, Gw, w, ukind, nk, Ak, Bk, Ck, Dk,
+                     xk, hold, phi, i_max, lkind, k1, k2, ts, kaw, umax, aw, sigma, s,
+                     out_x, out_u, out_iref, out_imeas)
+    if rc != 0:
+        raise ValueError("simulation kernel: state dimension above 64")
+    return s
+
+
+def simulate(params: Params, road: Road, upper, lower, *, duration: float | None = None,
+             substeps: int = 1, engine: str = "auto", label: str | None = None,
+             progress: Callable[[float], None] | None = None) -> SimResult:
+    """Run the closed loop over ``road`` from rest (all states zero).
+
+    Parameters
+    ----------
+    params : vehicle, motor and limits.
+    road : road profile; its velocity drives the plant.
+    upper, lower : controller objects (module docstring); ``upper`` may be None (i_ref = 0).
+    duration : s, default ``road.duration``; rounded to whole lower samples.
+    substeps : plant steps per lower sample (h = ts_lower / substeps), integer >= 1.
+    engine : "auto", "c" or "python".
+    label : name stored in the result (e.g. the scheme).
+    progress : called with the completed fraction in [0, 1] after each chunk.
+
+    Returns
+    -------
+    SimResult
+    """
+    if engine not in ("auto", "c", "python"):
+        raise ConfigError("engine", engine, "allowed auto, c or python")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ConfigError("substeps", substeps, "allowed an integer >= 1")
+    duration = road.duration if duration is None else duration
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ConfigError("--duration", duration, "allowed a positive, finite number in s")
+    ts_l = float(lower.ts)
+    if not ts_l > 0:
+        raise ConfigError("lower.ts", ts_l, "allowed a positive sample time in s")
+    ratio = 1
+    ts_u = getattr(upper, "ts", None) if upper is not None else None
+    if ts_u is not None:
+        r = ts_u / ts_l
+        ratio = int(round(r))
+        if ratio < 1 or abs(r - ratio) > 1e-9 * r:
+            raise ConfigError("upper.ts", ts_u, f"allowed an integer multiple of the lower ts {ts_l:g} s")
+    open_circuit = bool(getattr(lower, "open_circuit", False))
+    n_lower = max(1, int(round(duration / ts_l)))
+    m_sub = substeps
+    h = ts_l / m_sub
+    n = n_lower * m_sub
+    t = np.arange(n + 1) * h
+    w = np.ascontiguousarray(road.velocity_avg(t))
+    Phi, Gu, Gw, F7 = _plant_matrices(params, upper, open_circuit, h)
+    phi = params.motor.phi
+
+    reference = ((upper is None or type(upper) in (DiscreteUpper, ContinuousUpper))
+                 and type(lower) in (DiscreteLower, OpenCircuit, ShortCircuit))
+    lib = None
+    if engine in ("auto", "c") and reference:
+        lib = _load_kernel()
+        if lib is None and engine == "c":
+            raise UserError(f"engine c unavailable: {_kernel_error}")
+        if lib is None:
+            warnings.warn(f"simulation runs in the slow Python loop: {_kernel_error}", RuntimeWarning,
+                          stacklevel=2)
+    elif engine == "c":
+        raise ConfigError("engine", engine, "the C kernel runs only the reference controller classes")
+    used = "c" if lib is not None else "python"
+
+    if upper is not None:
+        upper.reset()
+    lower.reset()
+    s = np.zeros(Phi.shape[0])
+    hold = np.zeros(1)
+    out_x = np.empty((n, 5))
+    out_u = np.empty(n_lower)
+    out_iref = np.empty(n_lower)
+    out_imeas = np.empty(n_lower)
+    xk = np.ascontiguousarray(upper.xi.copy()) if isinstance(upper, DiscreteUpper) else np.zeros(1)
+    sigma = np.array([lower.state.sigma]) if isinstance(lower, DiscreteLower) else np.zeros(1)
+    chunk = max(1, min(n_lower, 20000 if lib is not None else 2000))
+    k0 = 0
+    while k0 < n_lower:
+        nk_ = min(chunk, n_lower - k0)
+        sl = slice(k0 * m_sub, (k0 + nk_) * m_sub)
+        ox, ou = out_x[sl], out_u[k0:k0 + nk_]
+        oi, om = out_iref[k0:k0 + nk_], out_imeas[k0:k0 + nk_]
+        wc = np.ascontiguousarray(w[sl])
+        if lib is not None:
+            s = _c_loop(lib, nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
+                        params.i_max, s, hold, ox, ou, oi, om, xk, sigma)
+        else:
+            s = _python_loop(nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
+                             s, hold, ox, ou, oi, om)
+        k0 += nk_
+        if progress is not None:
+            progress(k0 / n_lower)
+    if lib is not None:  # leave the reference objects in the state the Python loop would
+        if isinstance(upper, DiscreteUpper):
+            upper.xi = xk.copy()
+        if isinstance(lower, DiscreteLower):
+            lower.state.sigma = float(sigma[0])
+
+    x_all = np.vstack([np.zeros((1, 5)), out_x])
+    U_pts = np.repeat(out_u, m_sub)
+    iref_pts = np.repeat(out_iref, m_sub)
+    u_in = np.zeros(n) if open_circuit else U_pts
+    z = np.column_stack([x_all[:-1], u_in, w])
+    Wq = E.quadrature_matrices(F7, E.power_forms(params), h)
+    step_energy = E.step_energies(z, Wq)
+    return SimResult(params=params, road=road, label=label or _label(upper, lower), t=t,
+                     states=x_all[:, :4].copy(), current=x_all[:, 4].copy(),
+                     voltage=np.append(U_pts, U_pts[-1]), i_ref=np.append(iref_pts, iref_pts[-1]),
+                     road_velocity=np.append(w, w[-1]), lower_i_ref=out_iref, lower_i_meas=out_imeas,
+                     lower_u=out_u, ts_lower=ts_l, ts_upper=ts_u, substeps=m_sub,
+                     open_circuit=open_circuit, engine=used, step_energy=step_energy,
+                     tracks_reference=upper is not None)
+
+
+def _label(upper, lower) -> str:
+    if upper is None:
+        return "passive" if getattr(lower, "open_circuit", False) else "passive-short"
+    return type(upper).__name__
+
+
+def run(params: Params, scheme: str, road: Road, mode: str = "paper", *, upper: str = "discrete",
+        design_envelope: bool = False, **kwargs) -> SimResult:
+    """Simulate a scheme (S1/S2/S3 or a passive reference) on a road with the reference controllers."""
+    up, lo, _ = controllers(params, scheme, mode, upper=upper, design_envelope=design_envelope)
+    return simulate(params, road, up, lo, label=kwargs.pop("label", scheme), **kwargs)
+
+
+def progress_bar(label: str, stream=None) -> Callable[[float], None] | None:
+    """A one-line progress bar on a terminal (None when ``stream`` is not a TTY)."""
+    stream = stream or sys.stderr
+    if not hasattr(stream, "isatty") or not stream.isatty():
+        return None
+
+    def show(frac: float) -> None:
+        n = int(round(30 * frac))
+        stream.write(f"\r{label:<28} [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f} %")
+        if frac >= 1:
+            stream.write("\n")
+        stream.flush()
+    return show
