@@ -151,11 +151,16 @@ def test_reproducible_to_nine_digits(default_params):
 
 
 def test_pole_region_is_respected(default_params):
-    prm = P.override(default_params, "design.pole_region", disk_radius=800.0, min_decay=2.0)
+    prm = P.override(default_params, "design.pole_region", disk_radius=800.0, min_decay=2.0,
+                     max_angle_deg=75.0)
     d = synthesize(prm, "S1", "hinf")
     poles = d.verification.closed_loop_poles
     assert np.max(np.abs(poles)) <= 800.0 * (1 + 1e-6)
     assert np.max(poles.real) <= -2.0 * (1 - 1e-6)
+    # damping sector: |Im| <= tan(75 deg) |Re|, i.e. damping ratio >= cos(75 deg)
+    assert np.all(np.abs(poles.imag) <= np.tan(np.radians(75.0)) * np.abs(poles.real) * (1 + 1e-6))
+    free = synthesize(P.override(default_params, "design.pole_region", disk_radius=0.0), "S1", "hinf")
+    assert np.max(np.abs(free.verification.closed_loop_poles)) > 800.0  # the region did something
     assert d.split_condition >= 1.0
 
 
