@@ -1,0 +1,48 @@
+"""`gen-controller emit`: one design, any discretization and precision, to a folder."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import add_config_argument
+
+
+def _rate(text: str) -> float:
+    return float(text)  # validated (finite, > 0, rule of twice the fastest pole) in codegen.emit
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emit", help="generate C for one scheme (method, rates, precision, target)")
+    p.add_argument("--scheme", required=True, help="S1, S2 or S3")
+    p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
+    p.add_argument("--method", help="tustin | zoh (default: sampling.method)")
+    p.add_argument("--prewarp", type=_rate, metavar="HZ", help="tustin prewarp frequency (Hz)")
+    p.add_argument("--delay", action="store_true", default=None,
+                   help="one sample of computation delay in the upper controller")
+    p.add_argument("--rate-upper", type=_rate, metavar="HZ", help="upper controller rate (Hz)")
+    p.add_argument("--rate-lower", type=_rate, metavar="HZ", help="current loop rate (Hz)")
+    p.add_argument("--precision", default="float", help="float | double | fixed16 | fixed32")
+    p.add_argument("--target", default="host", help="host | cortex-m4f | cortex-m0")
+    p.add_argument("--realization", default="modal", help="modal (default) | schur | direct")
+    p.add_argument("--design-envelope", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
+    add_config_argument(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .. import params as P
+    from ..emit import build
+    from ..fsutil import check_writable_dir
+
+    check_writable_dir(args.out, "--out")  # fail before the (slower) design
+    em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
+               rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
+               delay=args.delay, precision=args.precision, target=args.target,
+               realization=args.realization)
+    em.write(args.out, "--out")
+    v = em.discrete.verification
+    print(f"{args.out}: {em.prefix} ({em.precision}, {em.target}), {len(em.files)} files; "
+          f"{em.discrete.method} at {1 / em.discrete.ts_upper:g} Hz, sampled max |z| {v.max_abs_pole:.6f}, "
+          f"H-inf {v.hinf_norm:.5g} vs continuous {v.hinf_norm_continuous:.5g} ({v.norm_degradation:+.2%})")
+    return 0

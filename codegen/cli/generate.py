@@ -1,0 +1,36 @@
+"""`gen-controller generate` (also `gen-controller` without arguments): write the default designs.
+
+S1, S2 and S3 on the built-in (paper) parameters, paper mode, float, one folder each under ``--out``
+(default ./generated). Each folder is replaced atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from . import add_config_argument
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("generate", help="write S1, S2, S3 (paper mode, float) to ./generated (the default)")
+    p.add_argument("--out", default="generated", metavar="DIR", help="output folder (default ./generated)")
+    add_config_argument(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .. import params as P
+    from ..emit import default_emissions
+    from ..fsutil import check_writable_dir
+
+    out = Path(args.out)
+    check_writable_dir(out, "--out")
+    emissions = default_emissions(P.load(args.config))  # everything is verified before writing
+    for scheme, em in emissions.items():
+        em.write(out / scheme, "--out")
+        v = em.discrete.verification
+        print(f"{out / scheme}: {em.prefix} ({em.precision}), {len(em.files)} files, sampled max |z| "
+              f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
+    return 0

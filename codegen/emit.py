@@ -1,0 +1,421 @@
+"""Emission: render the C of a :class:`~codegen.discretize.DiscreteDesign` with the Jinja2 templates
+of ``templates/`` (the package ``codegen.templates``), add the build files and ``manifest.json``, and
+write the folder atomically.
+
+Entry point :func:`build` (Params + scheme + options -> :class:`Emission`). The same inputs give
+byte-identical files: no timestamps, coefficients printed with a fixed format from matrices that
+were rounded to :data:`codegen.realize.SIGNIFICANT_DIGITS` digits, JSON with sorted keys, and the
+inputs identified by ``params.digest()``.
+
+Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1``):
+
+``<prefix>_types.h``    the arithmetic type ``<prefix>_real`` and the status bits;
+``<prefix>_upper.h/.c`` upper controller: ``<prefix>_upper_init/_reset/_step``;
+``<prefix>_current.h/.c`` current loop: ``<prefix>_current_init/_reset/_step``;
+``<prefix>_ctrl.h/.c``  two-layer composition at the current-loop rate: ``<prefix>_ctrl_*``;
+``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
+``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
+
+Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
+extra build files of a Cortex-M target by :func:`codegen.targets.build_files`; this module adds the
+Makefile, CMakeLists.txt and the manifest around them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import math
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import ConfigError
+
+PRECISIONS = ("float", "double", "fixed16", "fixed32")
+TARGETS = ("host", "cortex-m4f", "cortex-m0")
+DEFAULT_SCHEMES = ("S1", "S2", "S3")
+GENERATOR = f"regen-suspension-codegen {__version__}"
+
+NOT_GUARANTEED = {
+    "paper": ("NOT guaranteed: the constraint limits for the paper's bump (the paper-mode LMIs bound "
+              "||T_z4||_g < gamma only), robustness to parameter changes, and behaviour while the "
+              "current or voltage limits are active (the synthesis assumes an ideal current loop)."),
+    "rigorous": ("NOT guaranteed: roads with more energy than rho, parameter changes, and behaviour "
+                 "while the current or voltage limits are active (ideal current loop assumed)."),
+    "hinf": ("NOT guaranteed: any constraint (stroke, tyre load, force), parameter changes, and "
+             "behaviour while the current or voltage limits are active."),
+    "printed": "NOT guaranteed: the printed LMIs are infeasible for the paper's parameters.",
+}
+SAMPLING_NOTE = ("Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) "
+                 "with the plant discretized exactly; inter-sample behaviour beyond that is not.")
+
+
+# ---- templates ---------------------------------------------------------------------------------
+
+def template_dir() -> Path:
+    """The templates folder: the installed package ``codegen.templates`` or the source tree's
+    ``templates/`` (an editable install made before the package mapping existed)."""
+    try:
+        mod = importlib.import_module("codegen.templates")
+        for p in getattr(mod, "__path__", []):
+            if (Path(p) / "upper.c.j2").is_file():
+                return Path(p)
+    except ModuleNotFoundError:
+        pass
+    src = Path(__file__).resolve().parent.parent / "templates"
+    if (src / "upper.c.j2").is_file():
+        return src
+    raise FileNotFoundError("templates not found: neither the package codegen.templates nor ./templates "
+                            "holds upper.c.j2 (reinstall with `pip install -e .`)")
+
+
+def environment():
+    import jinja2
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
+                              undefined=jinja2.StrictUndefined, trim_blocks=False,
+                              keep_trailing_newline=True, autoescape=False)
+
+
+def c_literal(x: float, precision: str) -> str:
+    """A C floating literal that round-trips: float ``%.9g`` of the float32 value with ``f``, double
+    ``%.17g``; always with a decimal point or exponent."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite coefficient {x!r}")
+    if precision == "float":
+        s = f"{float(np.float32(x)):.9g}"
+    else:
+        s = f"{x:.17g}"
+    if not any(ch in s for ch in ".en"):
+        s += ".0"
+    if s.startswith("-0") and float(s) == 0.0:
+        s = s[1:]
+    return s + ("f" if precision == "float" else "")
+
+
+def _dot(terms: list[tuple[str, float]]) -> str:
+    """'a * x + b * y' over the non-zero coefficients (structural zeros of the realization skipped)."""
+    parts = [f"{c} * {v}" for c, v, k in terms if k != 0.0]
+    return " + ".join(parts) if parts else "ZERO"
+
+
+def _round(x: float, digits: int = 10) -> float:
+    return float(f"{float(x):.{digits - 1}e}") + 0.0
+
+
+def float_context(dd, precision: str, target: str) -> dict:
+    """Everything the float/double templates need (plain lists and strings)."""
+    d = dd.design
+    prefix = f"regen_{d.scheme.lower()}"
+    lit = lambda x: c_literal(x, precision)  # noqa: E731
+    zero = lit(0.0)
+    nk = dd.nk
+    Ad, Bd, Cd, Dd = (np.asarray(m, float) for m in (dd.Ad, dd.Bd, dd.Cd, dd.Dd))
+    y = ("stroke", "body_velocity")
+    out_terms = [(f"CD[{j}]", f"x{j}", Cd[0, j]) for j in range(nk)]
+    out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
+    state_exprs = []
+    for i in range(nk):
+        terms = [(f"AD[{i}][{j}]", f"x{j}", Ad[i, j]) for j in range(nk)]
+        terms += [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
+        state_exprs.append(_dot(terms).replace("ZERO", zero))
+    cl = dd.current_loop
+    ver = dd.verification
+    guarantee = [f"Guarantee ({d.mode} mode): {d.guarantee}.", NOT_GUARANTEED[d.mode], SAMPLING_NOTE]
+    import textwrap
+    g_lines: list[str] = []
+    for para in guarantee:
+        g_lines += textwrap.wrap(para, 94) + [""]
+    h = {
+        "generator": GENERATOR, "scheme": d.scheme, "mode": d.mode, "gamma": f"{d.gamma:.6g}",
+        "hinf_c": f"{ver.hinf_norm_continuous:.6g}", "hinf_d": f"{ver.hinf_norm:.6g}",
+        "degradation": f"{ver.norm_degradation:+.3%}", "rate_upper": f"{1.0 / dd.ts_upper:g}",
+        "rate_lower": f"{1.0 / dd.ts_lower:g}", "method": dd.method,
+        "prewarp": f", prewarped at {dd.prewarp_hz:g} Hz" if dd.prewarp_hz else "",
+        "delay": ", one sample of computation delay" if dd.delay else "",
+        "realization": f"{dd.realization_name}, cond(T) {dd.realization.cond_T:.3g}",
+        "max_abs_pole": f"{ver.max_abs_pole:.6f}", "precision": f"{precision} (target {target})",
+        "digest": d.params.digest(), "guarantee": g_lines[:-1],
+        "ts_upper": f"{dd.ts_upper:g}", "ts_lower": f"{dd.ts_lower:g}",
+    }
+    return {
+        "h": h, "prefix": prefix, "PREFIX": prefix.upper(), "real": precision, "zero": zero,
+        "lit": lit, "lit_plain": lambda x: f"{x:g}", "nk": nk, "realization": dd.realization_name,
+        "Ad": Ad.tolist(), "Bd": Bd.tolist(), "Cd": Cd[0].tolist(), "Dd": Dd[0].tolist(),
+        "out_expr": _dot(out_terms).replace("ZERO", zero), "state_exprs": state_exprs,
+        "phi": dd.phi, "i_max": dd.i_max, "stroke_range": dd.ranges.stroke,
+        "velocity_range": dd.ranges.body_velocity, "current_range": dd.ranges.current,
+        "k1": float(cl.Kd[0]), "k2": float(cl.Kd[1]), "ts_lower": float(cl.ts), "u_max": float(cl.u_max),
+        "kaw": float(cl.kaw_d), "anti_windup": cl.anti_windup, "ratio": dd.ratio,
+    }
+
+
+def render_float(dd, precision: str = "float", target: str = "host") -> dict[str, bytes]:
+    """C sources and headers of a float or double emission: {filename: bytes}."""
+    if precision not in ("float", "double"):
+        raise ConfigError("--precision", precision, "render_float handles float or double")
+    ctx = float_context(dd, precision, target)
+    env = environment()
+    env.filters["lit"] = ctx["lit"]
+    p = ctx["prefix"]
+    files = {}
+    for tpl, name in (("types.h.j2", f"{p}_types.h"), ("upper.h.j2", f"{p}_upper.h"),
+                      ("upper.c.j2", f"{p}_upper.c"), ("current.h.j2", f"{p}_current.h"),
+                      ("current.c.j2", f"{p}_current.c"), ("ctrl.h.j2", f"{p}_ctrl.h"),
+                      ("ctrl.c.j2", f"{p}_ctrl.c")):
+        files[name] = env.get_template(tpl).render(**ctx).encode()
+    return files
+
+
+def build_files(prefix: str, sources: list[str], h: dict) -> dict[str, bytes]:
+    """Makefile and CMakeLists.txt building the static library ``lib<prefix>.a``."""
+    env = environment()
+    ctx = {"prefix": prefix, "sources": sorted(sources), "h": h}
+    return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
+            "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode()}
+
+
+_PROTO = re.compile(r"^([A-Za-z_][\w ]*?[\w*]+)\s+\**(\w+)\(([^)]*)\);\s*$", re.M)
+
+
+def function_signatures(files: dict[str, bytes]) -> list[dict]:
+    """Prototypes declared in the emitted headers: [{name, signature, header}], sorted by name."""
+    out = []
+    for name in sorted(files):
+        if not name.endswith(".h"):
+            continue
+        for m in _PROTO.finditer(files[name].decode()):
+            sig = " ".join(m.group(0).strip().rstrip(";").split())
+            out.append({"name": m.group(2), "signature": sig + ";", "header": name})
+    return sorted(out, key=lambda f: f["name"])
+
+
+# ---- emission --------------------------------------------------------------------------------
+
+def _mat(M) -> list:
+    return [[_round(v) for v in row] for row in np.atleast_2d(np.asarray(M, float))]
+
+
+def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: dict | None = None) -> dict:
+    """The manifest of an emission (keys documented in README / issue 4)."""
+    d = dd.design
+    v = d.verification
+    cl = dd.current_loop
+    cpl = lambda arr: [[_round(z.real, 7), _round(z.imag, 7)] for z in  # noqa: E731
+                       sorted(np.asarray(arr), key=lambda z: (round(z.real, 6), round(z.imag, 6)))]
+    m = {
+        "generator": GENERATOR,
+        "inputs_sha256": d.params.digest(),
+        "scheme": d.scheme, "mode": d.mode, "guarantee": d.guarantee,
+        "not_guaranteed": NOT_GUARANTEED[d.mode], "sampling_note": SAMPLING_NOTE,
+        "method": dd.method, "prewarp_hz": dd.prewarp_hz, "delay": dd.delay,
+        "ts_upper": dd.ts_upper, "ts_lower": dd.ts_lower, "ratio": dd.ratio,
+        "precision": precision, "target": target,
+        "gamma": _round(d.gamma, 7),
+        "continuous_verification": {"hinf_norm": _round(v.hinf_norm, 7),
+                                    "peak_bounds": [_round(b, 7) for b in v.peak_bounds],
+                                    "closed_loop_poles": cpl(v.closed_loop_poles),
+                                    "controller_poles": cpl(v.controller_poles)},
+        "controller": {k: _mat(getattr(d.controller, k)) for k in "ABCD"},
+        "controller_units": "SI: y = [stroke m, body velocity m/s] in, force N out",
+        "discrete": {"Ad": _mat(dd.Ad), "Bd": _mat(dd.Bd), "Cd": _mat(dd.Cd), "Dd": _mat(dd.Dd)},
+        "realization": dd.realization_name,
+        "conditioning": dd.conditioning,
+        "discrete_verification": dd.verification.as_dict(),
+        "current_loop": {"Kd": [_round(k) for k in cl.Kd], "kaw_d": _round(cl.kaw_d),
+                         "anti_windup": cl.anti_windup, "ts": cl.ts, "ad": _round(cl.ad),
+                         "bd": _round(cl.bd), "bvd": _round(cl.bvd),
+                         "poles_d": cpl(cl.poles_d)},
+        "limits": {"i_max_A": dd.i_max, "u_max_V": float(cl.u_max), "force_max_N": float(d.params.limits.umax),
+                   "phi_N_per_A": dd.phi, "stroke_range_m": dd.ranges.stroke,
+                   "body_velocity_range_m_s": dd.ranges.body_velocity,
+                   "current_range_A": dd.ranges.current},
+        "status_bits": {"NONFINITE": 1, "RANGE": 2, "SATURATED": 4},
+        "functions": function_signatures(files),
+        "files": {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())},
+    }
+    if extra:
+        m.update(extra)
+    return m
+
+
+@dataclass(frozen=True)
+class Emission:
+    """Rendered output of one design.
+
+    discrete : the :class:`~codegen.discretize.DiscreteDesign` rendered.
+    files : relative path -> content (bytes), ``manifest.json`` included.
+    prefix : C symbol prefix.
+    """
+
+    discrete: object
+    precision: str
+    target: str
+    prefix: str
+    files: dict = field(default_factory=dict)
+
+    @property
+    def manifest(self) -> dict:
+        return json.loads(self.files["manifest.json"])
+
+    def write(self, out_dir: str | Path, field_name: str = "--out") -> Path:
+        """Replace ``out_dir`` by exactly these files, atomically (an existing folder is untouched
+        on any failure)."""
+        from .fsutil import atomic_write_tree
+        atomic_write_tree(out_dir, dict(self.files), field_name)
+        return Path(out_dir)
+
+
+def _check_rate(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(name, value, "allowed a positive, finite rate in Hz")
+    return float(value)
+
+
+def _round_current_loop(cl):
+    """The current-loop constants as emitted (10 significant digits, like the controller)."""
+    return replace(cl, Kd=np.array([_round(k) for k in cl.Kd]), kaw_d=_round(cl.kaw_d),
+                   u_max=_round(cl.u_max), i_max=_round(cl.i_max), ts=_round(cl.ts))
+
+
+def discrete_design(params, scheme: str, *, mode: str | None = None, method: str | None = None,
+                    rate_upper: float | None = None, rate_lower: float | None = None,
+                    prewarp_hz: float | None = None, delay: bool | None = None,
+                    realization: str = "modal"):
+    """Params + options -> verified :class:`~codegen.discretize.DiscreteDesign` (as emitted).
+
+    Options override ``params.sampling``; errors name the CLI option (``--rate-upper`` ...).
+    """
+    from . import params as P
+    from .discretize import METHODS, InputRanges, discretize
+    from .synthesis import synthesize_cached
+
+    changes: dict = {}
+    if method is not None:
+        if method not in METHODS:
+            raise ConfigError("--method", method, "allowed one of " + ", ".join(METHODS))
+        changes["method"] = method
+    if rate_upper is not None:
+        changes["rate_upper"] = _check_rate("--rate-upper", rate_upper)
+    if rate_lower is not None:
+        changes["rate_lower"] = _check_rate("--rate-lower", rate_lower)
+    if prewarp_hz is not None:
+        changes["prewarp_hz"] = _check_rate("--prewarp", prewarp_hz)
+    if delay is not None:
+        changes["delay"] = bool(delay)
+    if changes:
+        params = P.override(params, "sampling", **changes)
+    design = synthesize_cached(params, scheme, mode)
+    dd = discretize(design, realization=realization,
+                    upper_field="--rate-upper" if rate_upper is not None else "sampling.rate_upper",
+                    lower_field="--rate-lower" if rate_lower is not None else "sampling.rate_lower")
+    r = InputRanges.for_params(params)
+    ranges = InputRanges(stroke=_round(r.stroke), body_velocity=_round(r.body_velocity),
+                         current=_round(r.current))
+    return replace(dd, current_loop=_round_current_loop(dd.current_loop), ranges=ranges)
+
+
+def build(params, scheme: str, *, mode: str | None = None, method: str | None = None,
+          rate_upper: float | None = None, rate_lower: float | None = None,
+          prewarp_hz: float | None = None, delay: bool | None = None, precision: str = "float",
+          target: str = "host", realization: str = "modal") -> Emission:
+    """Design, discretize, verify and render one scheme.
+
+    Parameters
+    ----------
+    params : validated :class:`~codegen.params.Params`.
+    scheme : "S1", "S2" or "S3".
+    mode : synthesis mode (default ``params.design.mode``).
+    method, rate_upper, rate_lower, prewarp_hz, delay : override ``params.sampling`` (Hz, bool).
+    precision : "float", "double", "fixed16" or "fixed32".
+    target : "host", "cortex-m4f" or "cortex-m0".
+
+    Returns
+    -------
+    Emission with ``files`` (relative path -> bytes) including ``manifest.json``.
+
+    Raises
+    ------
+    ConfigError : a bad option (one line naming it); VerificationError : a sampled design that is
+        unstable or degraded beyond ``sampling.max_norm_degradation``; InfeasibleDesign.
+    """
+    if precision not in PRECISIONS:
+        raise ConfigError("--precision", precision, "allowed one of " + ", ".join(PRECISIONS))
+    if target not in TARGETS:
+        raise ConfigError("--target", target, "allowed one of " + ", ".join(TARGETS))
+    dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
+                         rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
+                         realization=realization)
+    extra: dict = {}
+    if precision in ("float", "double"):
+        files = render_float(dd, precision, target)
+        prefix = f"regen_{scheme.lower()}"
+    else:
+        try:
+            fx = importlib.import_module("codegen.fixedpoint")
+        except ModuleNotFoundError as exc:
+            if exc.name != "codegen.fixedpoint":
+                raise
+            raise ConfigError("--precision", precision, "fixed-point support not installed") from None
+        files = dict(fx.render_fixed(dd, precision, target))
+        prefix = fx.prefix_for(precision) if hasattr(fx, "prefix_for") else f"regen_{precision}"
+        for name in [n for n in files if n.endswith("_plan.json")]:
+            extra["fixedpoint"] = json.loads(files[name])
+    ctx_h = {"generator": GENERATOR, "digest": params_digest(dd)}
+    sources = [n for n in files if n.endswith(".c") and "/" not in n]
+    files.update(build_files(prefix, sources, ctx_h))
+    if target != "host":
+        try:
+            tg = importlib.import_module("codegen.targets")
+        except ModuleNotFoundError as exc:
+            if exc.name != "codegen.targets":
+                raise
+            raise ConfigError("--target", target, "Cortex-M target support not installed") from None
+        files.update(tg.build_files(target, dict(files)))
+    man = manifest(dd, precision, target, files, extra)
+    files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+    return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)
+
+
+def params_digest(dd) -> str:
+    return dd.design.params.digest()
+
+
+def default_emissions(params=None) -> dict[str, Emission]:
+    """The designs of ``generated/``: S1, S2, S3 on ``params`` (default: the paper's), paper mode, float."""
+    from . import params as P
+    params = params if params is not None else P.load(None)
+    return {s: build(params, s, mode="paper", precision="float") for s in DEFAULT_SCHEMES}
+
+
+def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:
+    """{scheme/relpath: bytes} of several emissions (the layout of ``generated/``)."""
+    out = {}
+    for scheme, em in emissions.items():
+        for rel, data in em.files.items():
+            out[f"{scheme}/{rel}"] = data
+    return out
+
+
+def diff_tree(root: str | Path, files: dict[str, bytes]) -> list[str]:
+    """Differences between the folder ``root`` and ``files``: ['changed S1/x.c', 'missing ...', 'extra ...']."""
+    root = Path(root)
+    diffs = []
+    on_disk = set()
+    if root.is_dir():
+        for p in root.rglob("*"):
+            if p.is_file():
+                on_disk.add(p.relative_to(root).as_posix())
+    for rel in sorted(files):
+        if rel not in on_disk:
+            diffs.append(f"missing {rel}")
+        elif (root / rel).read_bytes() != files[rel]:
+            diffs.append(f"changed {rel}")
+    for rel in sorted(on_disk - set(files)):
+        diffs.append(f"extra {rel}")
+    return diffs
