@@ -1,0 +1,56 @@
+"""`gen-controller report`: the real report on a shortened random road, files and contents."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import pytest
+
+from codegen.cli import main
+
+FIGURES = ("bump_body_acc.png", "bump_stroke_ratio.png", "bump_tyre_load_ratio.png", "bump_force.png",
+           "bump_current.png", "road_time.png", "road_psd.png", "powers.png", "tradeoff.png")
+
+
+def _png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", data[16:24])
+    return w, h
+
+
+@pytest.mark.slow
+def test_report_end_to_end(tmp_path, capsys):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[road]\nduration = 4.0\n")
+    out = tmp_path / "rep"
+    (out).mkdir()
+    (out / "stale.txt").write_text("old")          # replaced as a whole, atomically
+    assert main(["report", "--config", str(cfg), "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert cap.err == "" and cap.out == ""          # quiet when not on a terminal
+    names = {p.name for p in out.iterdir()}
+    assert set(FIGURES) | {"report.md", "metrics.json"} <= names and "stale.txt" not in names
+    for f in FIGURES:
+        w, h = _png_size((out / f).read_bytes())
+        assert w >= 600 and h >= 400, f
+    md = (out / "report.md").read_text()
+    for needle in ("80.64", "10.07", "1.78", "eq. (25)", "NOTES 2", "NOTES 3", "paper", "rigorous",
+                   "hits the bump stop", "ISO 8608 class C"):
+        assert needle in md, needle
+    data = json.loads((out / "metrics.json").read_text())
+    labels = [r["label"] for r in data["bump"]]
+    assert labels[:5] == ["passive", "passive-short", "S1", "S2", "S3"] and "S1 rigorous" in labels
+    bump = {r["label"]: r for r in data["bump"]}
+    assert not bump["passive"]["constraints_ok"]              # the paper's claim
+    road = {r["label"]: r for r in data["road"]}
+    assert all(r["duration_s"] == pytest.approx(4.0) for r in road.values())
+    # rigorous designs on the bump they guarantee: the guarantee holds in simulation
+    assert data["envelope"] and all(r["constraints_ok"] for r in data["envelope"])
+
+
+def test_report_bad_out(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["report", "--out", str(f / "sub")]) == 2
+    assert "--out" in capsys.readouterr().err
