@@ -1,0 +1,90 @@
+"""Sources and executables of the two C nodes (suspension ECU, motor drive).
+
+Each node = generated controller C (:func:`codegen.emit.build`: ``<prefix>_upper`` for the ECU,
+``<prefix>_current`` for the drive) + the generated frame C + the portable node logic
+(``susp_nodes.c``) + a small Linux SocketCAN layer and main. Built with the host C compiler under
+the project's strict warning flags.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import UserError
+from .dbc import Network, _env
+from .frames import CFLAGS_STRICT, context, frame_sources
+
+HIL = {"sense_id": 0x300, "sense_len": 32, "actuate_id": 0x301, "actuate_len": 24}
+NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "can_socket.h", "can_socket.c", "susp_hil.h",
+                  "susp_ecu_main.c", "susp_drive_main.c")
+PORTABLE = ("susp_can.c", "susp_nodes.c")
+
+
+@dataclass(frozen=True)
+class NodeBuild:
+    """Paths of the built executables and of their sources."""
+
+    directory: Path
+    ecu: Path
+    drive: Path
+    prefix: str
+
+
+def node_sources(net: Network, emission) -> dict[str, bytes]:
+    """All C files of both nodes: relative name -> bytes (deterministic)."""
+    prefix = emission.prefix
+    env = _env()
+    ctx = context(net) | {"prefix": prefix, "PREFIX": prefix.upper(), "hil": HIL}
+    files = dict(frame_sources(net))
+    for name in NODE_TEMPLATES:
+        tmpl = "hil.h.j2" if name == "susp_hil.h" else f"{name}.j2"
+        files[name] = env.get_template(tmpl).render(**ctx).encode()
+    for name, data in emission.files.items():
+        if name.endswith((".c", ".h")) and "/" not in name:
+            files[name] = data
+    return files
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+    if cc is None:
+        raise UserError("no C compiler found: install gcc (scripts/setup.sh)")
+    return cc
+
+
+def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool = False,
+                cc: str | None = None) -> NodeBuild:
+    """Write the sources to ``out_dir`` and compile ``susp_ecu`` and ``susp_drive`` there."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = node_sources(net, emission)
+    for name, data in files.items():
+        p = out / name
+        if not p.exists() or p.read_bytes() != data:
+            p.write_bytes(data)
+    cc = cc or compiler()
+    prefix = emission.prefix
+    flags = [*CFLAGS_STRICT, "-O2"]
+    if sanitize:
+        flags += ["-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    common = ["susp_can.c", "susp_nodes.c", "can_socket.c"]
+    targets = {"susp_ecu": ["susp_ecu_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"],
+               "susp_drive": ["susp_drive_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"]}
+    tag = hashlib.sha256(b"".join(files[k] for k in sorted(files)) + " ".join(flags).encode()).hexdigest()[:16]
+    stamp = out / ".build-tag"
+    paths = {t: out / t for t in targets}
+    if stamp.exists() and stamp.read_text() == tag and all(p.exists() for p in paths.values()):
+        return NodeBuild(out, paths["susp_ecu"], paths["susp_drive"], prefix)
+    for target, srcs in targets.items():
+        cmd = [cc, *flags, "-I", str(out), "-o", str(out / target),
+               *[str(out / s) for s in common + srcs], "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise UserError(f"cannot build {target}: {r.stderr.strip()[:400]}")
+    stamp.write_text(tag)
+    return NodeBuild(out, paths["susp_ecu"], paths["susp_drive"], prefix)
