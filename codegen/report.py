@@ -214,12 +214,12 @@ def fig_powers(runs: list[Run]) -> bytes:
     for i, (k, name) in enumerate(keys):
         ax.bar(x + (i - 1.5) * wdt, [r.metrics[k] for r in runs], wdt, label=name)
     ax.bar(x + 1.5 * wdt, [PAPER_POWER_W.get(lab, np.nan) for lab in labels], wdt, color="k",
-           label="paper (Table, class C with printed G0)")
+           label="paper (class C, 60 s, 30 km/h)")
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xticks(x, labels, rotation=15)
     ax.set_ylabel("average power over the run (W)")
     ax.set_title("Average powers on the random road")
-    ax.legend()
+    ax.legend(loc="upper right")
     return _png(fig)
 
 

@@ -201,3 +201,21 @@ def test_bad_inputs(default_params):
         controllers(p, "S4")
     assert isinstance(up, DiscreteUpper) and isinstance(controllers(p, "S1", upper="continuous")[0],
                                                          ContinuousUpper)
+
+
+def test_progress_bar_only_on_a_terminal(default_params):
+    import io
+
+    from codegen.simulate import progress_bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert progress_bar("x", io.StringIO()) is None
+    tty = Tty()
+    p = default_params
+    up, lo, _ = controllers(p, "S1")
+    simulate(p, R.iso8608("C", 30, 3.0, 0), up, lo, progress=progress_bar("S1", tty))
+    text = tty.getvalue()
+    assert "100.0 %" in text and text.endswith("\n")
