@@ -295,8 +295,8 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
             continue
         m, mb = rb[lab], bb[lab]
         paper_c = PAPER_CONSTRAINTS.get(lab)
-        L.append(f"| {lab} | {PAPER_POWER_W.get(lab, '-')} | {m['avg_power_regen_w']:.2f} | "
-                 f"{m['avg_power_eq25_w']:.2f} | {m['avg_power_terminal_w']:.2f} | "
+        L.append(f"| {lab} | {PAPER_POWER_W.get(lab, '-')} | {m['avg_power_regen_w'] + 0.0:.2f} | "
+                 f"{m['avg_power_eq25_w'] + 0.0:.2f} | {m['avg_power_terminal_w'] + 0.0:.2f} | "
                  f"{'-' if paper_c is None else ('satisfied' if paper_c else 'violated')} | "
                  f"{'satisfied' if mb['constraints_ok'] else 'violated'} | "
                  f"{mb['peak_stroke_ratio']:.3f} / {mb['peak_tyre_load_ratio']:.3f} / {mb['peak_force_ratio']:.3f} |")
