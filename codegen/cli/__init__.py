@@ -66,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gen-controller: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `gen-controller simulate --json | head`: not an error of ours
+        import os
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 def add_config_argument(p: argparse.ArgumentParser) -> None:
