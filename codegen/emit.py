@@ -148,6 +148,8 @@ def float_context(dd, precision: str, target: str) -> dict:
         "lit": lit, "lit_plain": lambda x: f"{x:g}", "nk": nk, "realization": dd.realization_name,
         "Ad": Ad.tolist(), "Bd": Bd.tolist(), "Cd": Cd[0].tolist(), "Dd": Dd[0].tolist(),
         "out_expr": _dot(out_terms).replace("ZERO", zero), "state_exprs": state_exprs,
+        "uses": {"AD": bool(np.any(Ad)), "BD": bool(np.any(Bd)), "CD": bool(np.any(Cd)),
+                 "DD": bool(np.any(Dd))},
         "phi": dd.phi, "i_max": dd.i_max, "stroke_range": dd.ranges.stroke,
         "velocity_range": dd.ranges.body_velocity, "current_range": dd.ranges.current,
         "k1": float(cl.Kd[0]), "k2": float(cl.Kd[1]), "ts_lower": float(cl.ts), "u_max": float(cl.u_max),

@@ -276,3 +276,66 @@ def add_delay(A, B, C, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     Bd = np.vstack([B, D])
     Cd = np.hstack([np.zeros((1, nk)), np.ones((1, 1))])
     return Ad, Bd, Cd, np.zeros((1, ny))
+
+
+def float_error_bound(A, B, C, D, blocks, *, delay: bool, form: str, phi: float, y, xi, i_ref,
+                      unit_roundoff: float = 2.0 ** -24) -> np.ndarray:
+    """Bound on |i_ref_float - i_ref_exact| (A) of the generated float upper step along a trajectory.
+
+    Derivation (first order in the unit roundoff u = 2^-24 of IEEE single precision; Higham,
+    *Accuracy and Stability of Numerical Algorithms*, ch. 3). One C step computes each new state
+    x_i+ = sum_t a_t z_t (z = [xi; y], the non-zero coefficients of row i of [A B]) and
+    u = sum_t c_t z_t from float coefficients a_t (1 + d), |d| <= u (the 9-digit literals) and float
+    inputs y (1 + d) (the caller's double rounded to float). A float dot product of n terms has
+    error <= gamma_n sum |a_t z_t|, gamma_n = n u / (1 - n u); with the two representation errors
+    the local error of row i is |eta_i| <= gamma_(n_i + 2) sum_t |a_t| |z_t|, evaluated on the exact
+    trajectory (xi, y). The state error obeys e[k+1] = A e[k] + eta[k]. In the modal realization A
+    is block diagonal with scaled rotations, ||A_b v|| = r_b ||v|| (r_b = |z_b|), so per block
+    ||e_b[k+1]|| <= r_b ||e_b[k]|| + ||eta_b[k]|| exactly (for other forms the whole A is one block
+    with r = ||A||_2, valid but loose). The force error is |du| <= sum_b ||C_b|| ||e_b|| + |eta_out|;
+    with one sample of delay the emitted output is the delay state, i.e. the previous sample's
+    undelayed force (exact copy), so the bound is shifted by one sample. Finally i = u / phi in
+    float adds the rounding of phi and of the division, <= 2 u |i|; the current limit is
+    1-Lipschitz and so does not increase the error (its literal adds at most u |i|, included).
+    Second-order terms (u^2, u |e|) are covered by the factor 1.001.
+
+    Parameters
+    ----------
+    A, B, C, D : emitted realization (with the delay state if ``delay``).
+    blocks : diagonal block sizes of the realization (without the delay state).
+    y : (n, 2) inputs; xi : (n, nk) exact states BEFORE each step; i_ref : (n,) exact outputs (A).
+
+    Returns
+    -------
+    (n,) bound per step (A).
+    """
+    from scipy.signal import lfilter
+
+    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
+    y = np.asarray(y, float)
+    xi = np.asarray(xi, float)
+    u = unit_roundoff
+    gam = lambda n: n * u / (1 - n * u)  # noqa: E731
+    nk0 = A.shape[0] - 1 if delay else A.shape[0]
+    A0, B0 = A[:nk0, :nk0], B[:nk0]
+    C0, D0 = (A[nk0, :nk0], B[nk0]) if delay else (C[0], D[0])
+    Z = np.abs(np.hstack([xi[:, :nk0], y]))
+    M = np.hstack([A0, B0])
+    n_row = np.count_nonzero(M, axis=1)
+    eta = (Z @ np.abs(M).T) * np.array([gam(n + 2) for n in n_row])[None, :]
+    out_coef = np.concatenate([C0, D0])
+    eta_out = gam(np.count_nonzero(out_coef) + 2) * (Z @ np.abs(out_coef))
+    if form != "modal":
+        blocks = (nk0,)
+    err_u = eta_out.copy()
+    k = 0
+    for nb in blocks:
+        sl = slice(k, k + nb)
+        r = float(np.linalg.norm(A0[sl, sl], 2))
+        eta_b = np.linalg.norm(eta[:, sl], axis=1)
+        e_b = lfilter([0.0, 1.0], [1.0, -r], eta_b)  # error of the state before each step
+        err_u += float(np.linalg.norm(C0[sl])) * e_b
+        k += nb
+    if delay:
+        err_u = np.concatenate([[0.0], err_u[:-1]])
+    return 1.001 * (err_u / phi + 3 * u * np.abs(np.asarray(i_ref, float)))
