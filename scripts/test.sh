@@ -3,4 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-python3 -m pytest -n 2 -q -p no:cacheprovider "$@"
+python3 -m pytest -n 2 -q -p no:cacheprovider -p no:benchmark "$@"
