@@ -23,7 +23,7 @@ Each 16-bit signal gets the smallest "nice" factor (1, 2, 2.5 or 5 x 10^k) that 
 the factor is the quantisation step of the bus (see :func:`quantisation`).
 
 A second, harness-only description (:func:`harness_dbc_text`) names the frames the simulation
-bench adds in lock-step mode (cycle synchronisation; IDs 0x7F0..0x7F3, lowest priority). They are not
+bench adds in lock-step mode (cycle synchronisation; IDs 0x7F0, 0x7F1, 0x7F3, lowest priority). They are not
 part of the vehicle network and not counted in its bus load.
 """
 
@@ -205,8 +205,8 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
     harness = tuple(MessageSpec(n, i, 4, snd, (rcv,), (SignalSpec("Cycle", 0, 32),), cycle, None, c)
                     for n, i, snd, rcv, c in (
                         ("SimSyncA", 0x7F0, "SIM", "SUSP_ECU", "lock-step: sensor phase of the cycle is over"),
-                        ("SimEcuDone", 0x7F1, "SUSP_ECU", "SIM", "lock-step: ECU finished the cycle"),
-                        ("SimSyncB", 0x7F2, "SIM", "MOTOR_DRIVE", "lock-step: command phase is over"),
+                        ("SimEcuDone", 0x7F1, "SUSP_ECU", "MOTOR_DRIVE",
+                         "lock-step: ECU finished the cycle; the drive latches on it"),
                         ("SimEnd", 0x7F3, "SIM", "SUSP_ECU", "lock-step: scenario over, nodes exit")))
     return Network(messages=(sensor, command, status), harness=harness, cycle_s=cycle,
                    rate_lower=params.sampling.rate_lower, i_max=i_max, u_max=u_sup,

@@ -101,3 +101,21 @@ def frame_sources(net: Network) -> dict[str, bytes]:
     ctx = context(net)
     return {name: env.get_template(f"{name}.j2").render(**ctx).encode()
             for name in ("susp_can.h", "susp_can.c")}
+
+
+def encode_raw(s: SignalSpec, value: float) -> int:
+    """Python mirror of the C ``encode_sat``: saturate to [minimum, maximum] (NaN -> the in-range
+    value nearest 0), round half to even, limit to :func:`raw_limits`."""
+    lo, hi = s.minimum, s.maximum
+    v = float(value)
+    if v != v:
+        v = lo if 0.0 < lo else (hi if 0.0 > hi else 0.0)
+    v = min(max(v, lo), hi)
+    r = round((v - s.offset) / s.factor)
+    rlo, rhi = raw_limits(s)
+    return int(min(max(r, rlo), rhi))
+
+
+def quantise(s: SignalSpec, value: float) -> float:
+    """The physical value a receiver decodes after :func:`encode_raw` (raw * factor + offset)."""
+    return encode_raw(s, value) * s.factor + s.offset
