@@ -1,0 +1,796 @@
+"""Fixed-point plan of the two-layer controller: range analysis, Q formats, bit-true integer model.
+
+Pipeline position: DiscreteDesign -> :func:`plan_fixed` (a :class:`FixedPlan`, the NumericPlan of a
+fixed-point emission) -> :func:`render_fixed` (C from ``templates/fixed``). The same plan drives
+:class:`FixedUpper` and :class:`FixedCurrentLoop`, bit-true Python models of exactly the emitted
+integer arithmetic, which also speak the simulator's controller protocol.
+
+Number representation: a signal ``s`` (SI unit) is the integer ``q = round(s * 2**frac)`` in a
+``word``-bit two's-complement type (int16 for ``fixed16``, int32 for ``fixed32``); ``frac`` may exceed
+the word length (stroke in fixed32 has 33 fractional bits: Q-2.33). Sums of products are formed in
+an accumulator of twice the word length (int32 / int64).
+
+Arithmetic policy (the same in C and in the model, operation by operation):
+
+- every product sum ("row") is a list of integer terms c * src in the accumulator; the coefficient
+  is quantized to ``round(a * 2**(F - frac_src))`` so that all products of a row share the scaling
+  2**-F; the row's F is the largest that keeps every coefficient within the word and **proves** that
+  the accumulator cannot overflow for *any* values of the source integers
+  (sum |c| * 2**(word-1) + rounding constant <= accumulator limit; for fixed32 the limit is 2**62);
+- narrowing is round-half-up, ``(acc + 2**(s-1)) >> s`` (arithmetic shift of a negative value is
+  implementation-defined in C99; the C refuses to compile where it is not arithmetic), followed by
+  saturation where a value can leave its range -- never wrap-around, never undefined behaviour;
+- status bits mirror the float C: RANGE (an input beyond its plausibility range: safe output 0,
+  state held), SATURATED (i_ref clamped to +/- i_max, U clamped to the supply), and the fixed-point
+  only OVERFLOW (an upper state saturated: its range analysis was exceeded; impossible with the
+  guaranteed l1 ranges since out-of-range inputs are rejected);
+- the current loop keeps its integrator sigma in int32 for both word lengths (fixed16 multiplies
+  the gain with sigma rounded to int16), so that small current errors still integrate; the
+  back-calculation difference U_unsat - U has its own, coarser format (it reaches 1e4-1e5 V), and
+  sigma is clamped to its analysed range (anti-windup of last resort).
+
+Range analysis: the bound of each upper state is the l1 (peak-to-peak) gain of the realization
+from each input times that input's configured range: |x_i[k]| <= sum_j R_j sum_k |(A^k B)_ij| for
+every input sequence within the ranges -- a guarantee, because the step rejects inputs outside
+them. Optionally (``tighten="simulated"``) a bound is lowered to ``margin`` x the peak seen along
+the float closed loop on the bump and the class-C road; such a range is not a guarantee (the state
+then saturates, with status OVERFLOW, instead of wrapping).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .errors import ConfigError, VerificationError
+
+PRECISIONS = ("fixed16", "fixed32")
+TIGHTEN = ("none", "simulated")
+UPPER_INPUTS = ("stroke", "body_velocity")
+STATUS_RANGE = 2       # input beyond its plausibility range: safe output, state held (as float)
+STATUS_SATURATED = 4   # output limited (i_max, supply voltage) (as float)
+STATUS_OVERFLOW = 8    # fixed point only: an upper state saturated (range analysis exceeded)
+STATUS_NONFINITE = 1   # SI wrapper only (integers cannot be NaN)
+
+
+# ---------------------------------------------------------------------------------------------
+# plan data
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Ranges:
+    """Ranges (SI) the plan is built for.
+
+    stroke (m), body_velocity (m/s), current (A): plausibility ranges of the inputs (beyond: status
+    RANGE); voltage (V): representable range of U (U itself is clamped to the supply).
+    """
+
+    stroke: float
+    body_velocity: float
+    current: float
+    voltage: float
+
+    @classmethod
+    def for_design(cls, dd, **over) -> "Ranges":
+        """The emitter's input ranges (``dd.ranges``, or those of
+        :meth:`codegen.discretize.InputRanges.for_params`), voltage 2 x supply; ``over`` overrides."""
+        r = getattr(dd, "ranges", None)
+        if r is None:
+            from .discretize import InputRanges
+            r = InputRanges.for_params(dd.design.params)
+        vals = {"stroke": float(r.stroke), "body_velocity": float(r.body_velocity),
+                "current": float(r.current), "voltage": 2.0 * float(dd.current_loop.u_max)}
+        for k, v in over.items():
+            if k not in vals:
+                raise ConfigError(f"ranges.{k}", v, "allowed one of " + ", ".join(vals))
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"ranges.{k}", v, "allowed a positive, finite number")
+            vals[k] = float(v)
+        return cls(**vals)
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One row of the Q-format table: value = integer * 2**-frac in ``ctype``.
+
+    bound : range (SI) the format must hold; ``source`` says where it comes from.
+    """
+
+    name: str
+    unit: str
+    ctype: str
+    frac: int
+    bound: float
+    source: str
+    l1_bound: float | None = None
+    simulated_peak: float | None = None
+
+    @property
+    def bits(self) -> int:
+        return int(self.ctype[3:-2])
+
+    @property
+    def resolution(self) -> float:
+        return math.ldexp(1.0, -self.frac)
+
+    @property
+    def full_scale(self) -> float:
+        return math.ldexp(1.0, self.bits - 1 - self.frac)
+
+    @property
+    def headroom_db(self) -> float:
+        return 20.0 * math.log10(self.full_scale / self.bound)
+
+    @property
+    def qformat(self) -> str:
+        return f"Q{self.bits - 1 - self.frac}.{self.frac}"
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "unit": self.unit, "ctype": self.ctype, "q_format": self.qformat,
+                "frac_bits": self.frac, "range": self.bound, "range_source": self.source,
+                "l1_bound": self.l1_bound, "simulated_peak": self.simulated_peak,
+                "full_scale": self.full_scale, "resolution": self.resolution,
+                "headroom_db": round(self.headroom_db, 3)}
+
+
+@dataclass(frozen=True)
+class Row:
+    """acc = sum(coef_int * src) in the accumulator; then round-shift by ``shift``.
+
+    terms : ((coef_int, src_name, coef_real), ...) in emission order (zero coefficients dropped).
+    acc_frac : fractional bits F of the accumulator; shift = F - frac(destination).
+    """
+
+    dst: str
+    terms: tuple
+    acc_frac: int
+    shift: int
+
+
+@dataclass(frozen=True)
+class FixedPlan:
+    """Everything the C templates and the bit-true model need (integers), plus the report."""
+
+    precision: str
+    word: int
+    acc: int
+    nk: int
+    ts_upper: float
+    ts_lower: float
+    ranges: Ranges
+    signals: dict
+    # upper controller
+    stroke_lim_q: int
+    body_velocity_lim_q: int
+    upper_output_row: Row
+    upper_state_rows: tuple
+    i_max_q: int
+    # current loop
+    i_meas_lim_q: int
+    sigma_narrow_shift: int   # fixed16: sigma (int32) -> int16 for the gain product; fixed32: 0
+    cl_u_row: Row             # U_unsat = k1' i_meas + k2' sigma_n, kept in the accumulator
+    u_max_q: int
+    e_meas_mul: int           # e_acc = i_meas * e_meas_mul - i_ref * e_ref_mul (one of them 1)
+    e_ref_mul: int
+    e_shift: int              # e = sat(round_shift(e_acc, e_shift))
+    du_shift: int             # du = sat(round_shift(U_unsat - U, du_shift))
+    cl_sigma_row: Row         # sigma increment = c_e e (+ c_aw du)
+    sigma_max_q: int
+    anti_windup: str
+    checks: dict = field(default_factory=dict)
+    notes: tuple = ()
+
+    @property
+    def wmin(self) -> int:
+        return -(1 << (self.word - 1))
+
+    @property
+    def wmax(self) -> int:
+        return (1 << (self.word - 1)) - 1
+
+    def as_dict(self) -> dict:
+        def row(r: Row) -> dict:
+            return {"dst": r.dst, "acc_frac_bits": r.acc_frac, "shift": r.shift,
+                    "terms": [{"src": s, "coef_int": c, "coef": v,
+                               "coef_quantized": c * 2.0 ** (self.signals[s].frac - r.acc_frac)}
+                              for c, s, v in r.terms]}
+        return {"precision": self.precision, "word_bits": self.word, "accumulator_bits": self.acc,
+                "rounding": "round half up on every narrowing: (acc + 2^(s-1)) >> s",
+                "overflow": ("saturation, never wrap; accumulator overflow excluded for all integer "
+                             "values of the inputs and states (coefficient-sum bound per row)"),
+                "status_bits": {"NONFINITE": STATUS_NONFINITE, "RANGE": STATUS_RANGE,
+                                "SATURATED": STATUS_SATURATED, "OVERFLOW": STATUS_OVERFLOW},
+                "ranges": {k: getattr(self.ranges, k) for k in ("stroke", "body_velocity", "current",
+                                                               "voltage")},
+                "signals": [s.as_dict() for s in self.signals.values()],
+                "upper_rows": [row(r) for r in (self.upper_output_row,) + tuple(self.upper_state_rows)],
+                "current_loop_rows": [row(self.cl_u_row), row(self.cl_sigma_row)],
+                "limits_q": {"stroke": self.stroke_lim_q, "body_velocity": self.body_velocity_lim_q,
+                             "i_meas": self.i_meas_lim_q, "i_max": self.i_max_q,
+                             "u_max": self.u_max_q, "sigma_max": self.sigma_max_q},
+                "checks": self.checks, "notes": list(self.notes)}
+
+
+# ---------------------------------------------------------------------------------------------
+# range analysis and quantization
+# ---------------------------------------------------------------------------------------------
+
+def l1_gains(A, B, C, D, *, tol: float = 1e-12, max_samples: int = 1_000_000) -> tuple[np.ndarray, np.ndarray]:
+    """l1 (peak-to-peak) gains of x[k+1] = A x + B y, out = C x + D y, element-wise per input.
+
+    Returns
+    -------
+    (Gx, Gout) : shapes (nk, ny) and (nout, ny), the sums over k of |impulse response|, so that
+        |x_i[k]| <= sum_j Gx[i, j] max|y_j| for every bounded input sequence from x[0] = 0. The sum is
+        truncated once the tail bound ||A^k||_2 ||B|| ||C'|| / (1 - ||A^k||^(1/k)) (a geometric series
+        on the computed norm) is below ``tol`` relative; the returned gains include that tail.
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
+    if A.size and np.max(np.abs(np.linalg.eigvals(A))) >= 1:
+        raise VerificationError("l1 gain: the controller realization is not Schur stable; no finite "
+                                "fixed-point range exists")
+    Gx = np.zeros(B.shape)
+    Go = np.abs(D).copy()
+    M = B.copy()
+    Ak = np.eye(A.shape[0])
+    nb, nc = np.linalg.norm(B, 2), max(1.0, np.linalg.norm(C, 2))
+    for k in range(1, max_samples + 1):
+        Gx += np.abs(M)
+        Go += np.abs(C @ M)
+        M = A @ M
+        Ak = A @ Ak
+        if k % 128 == 0:
+            nrm = np.linalg.norm(Ak, 2)
+            if nrm < 1:
+                r = nrm ** (1.0 / k)
+                tail = nrm * nb * nc / (1.0 - r) if r < 1 else math.inf
+                if tail < tol * max(float(np.max(Gx)), 1e-300):
+                    return Gx + tail, Go + tail
+    raise VerificationError("l1 gain: impulse response did not decay within the sample budget")
+
+
+def _frac_for(bound: float, bits: int) -> int:
+    """Largest frac with bound < 2**(bits-1-frac): the format holds the bound with headroom > 0."""
+    return bits - 1 - (math.floor(math.log2(bound)) + 1)
+
+
+def _sig(name, unit, bits, bound, source, l1=None, sim=None, frac=None) -> Signal:
+    return Signal(name=name, unit=unit, ctype=f"int{bits}_t",
+                  frac=_frac_for(bound, bits) if frac is None else frac, bound=float(bound),
+                  source=source, l1_bound=None if l1 is None else float(l1),
+                  simulated_peak=None if sim is None else float(sim))
+
+
+def _row(dst: str, coefs: Sequence[float], srcs: Sequence[str], signals: dict, word: int,
+         acc: int, dst_frac: int) -> tuple[Row, int]:
+    """Quantize one product sum; returns (row, frac of the destination actually reachable).
+
+    F is the largest with every |coef_int| <= 2**(word-1) - 1 and
+    sum |coef_int| * 2**(word-1) + 2**(shift-1) <= limit (2**31 - 1 for fixed16, 2**62 for fixed32).
+    If F < dst_frac the destination gets frac F (coarser) and shift 0.
+    """
+    cmax = (1 << (word - 1)) - 1
+    amax = (1 << (acc - 1)) - 1 if word == 16 else (1 << (acc - 2))
+    fr = [signals[s].frac for s in srcs]
+    nz = [(c, f) for c, f in zip(coefs, fr) if c != 0.0]
+    if not nz:
+        raise VerificationError(f"row {dst}: all coefficients are zero")
+    F = min(f + math.floor(math.log2(cmax / abs(c))) for c, f in nz)
+    while True:
+        ints = [int(round(c * 2.0 ** (F - f))) if c != 0.0 else 0 for c, f in zip(coefs, fr)]
+        df = min(dst_frac, F)
+        shift = F - df
+        bound = sum(abs(i) for i in ints) * (1 << (word - 1)) + ((1 << (shift - 1)) if shift else 0)
+        if all(abs(i) <= cmax for i in ints) and bound <= amax:
+            break
+        F -= 1
+    terms = tuple((i, s, float(c)) for i, s, c in zip(ints, srcs, coefs) if i != 0)
+    return Row(dst=dst, terms=terms, acc_frac=F, shift=shift), df
+
+
+def _upper_matrices(dd) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, Bd, Cd/phi, Dd/phi): the upper controller with its output in A of current reference."""
+    phi = dd.design.params.motor.phi
+    return (np.asarray(dd.Ad, float), np.asarray(dd.Bd, float), np.asarray(dd.Cd, float) / phi,
+            np.asarray(dd.Dd, float) / phi)
+
+
+def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str = "none",
+               margin: float = 2.0, check: bool = True) -> FixedPlan:
+    """Choose every Q format and quantize every coefficient of the emitted design.
+
+    Parameters
+    ----------
+    dd : discrete design as emitted (attributes Ad, Bd, Cd, Dd (SI, force N out), ts_upper,
+        ts_lower, current_loop, design, optionally ranges), e.g. :func:`codegen.emit.discrete_design`.
+    precision : "fixed16" or "fixed32".
+    ranges : default :meth:`Ranges.for_design`.
+    tighten : "none" (guaranteed l1 state ranges) or "simulated" (min(l1, margin x peak along the
+        float closed loop on the bump and the class-C road)).
+    margin : factor (>= 1) on the simulated peaks.
+    check : run :func:`check_quantized` and refuse (VerificationError, exit 2) an unstable result.
+    """
+    if precision not in PRECISIONS:
+        raise ConfigError("--precision", precision, "allowed one of " + ", ".join(PRECISIONS))
+    if tighten not in TIGHTEN:
+        raise ConfigError("tighten", tighten, "allowed one of " + ", ".join(TIGHTEN))
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not (math.isfinite(margin) and margin >= 1):
+        raise ConfigError("margin", margin, "allowed a finite number >= 1")
+    ranges = ranges or Ranges.for_design(dd)
+    word = 16 if precision == "fixed16" else 32
+    acc = 2 * word
+    A, B, C, D = _upper_matrices(dd)
+    nk = A.shape[0]
+    R = np.array([ranges.stroke, ranges.body_velocity])
+    Gx, _ = l1_gains(A, B, C, D)
+    xb_l1 = Gx @ R
+    sim = simulated_peaks(dd) if tighten == "simulated" else None
+
+    S: dict[str, Signal] = {}
+    S["stroke"] = _sig("stroke", "m", word, ranges.stroke, "plausibility range")
+    S["body_velocity"] = _sig("body_velocity", "m/s", word, ranges.body_velocity, "plausibility range")
+    for i in range(nk):
+        b, src = float(xb_l1[i]), "l1 guarantee"
+        if sim is not None and margin * sim["x"][i] < b:
+            b, src = margin * float(sim["x"][i]), f"simulated peak x {margin:g}"
+        S[f"x{i}"] = _sig(f"x{i}", "-", word, b, src, l1=xb_l1[i],
+                          sim=None if sim is None else sim["x"][i])
+    i_max = float(dd.current_loop.i_max)
+    S["i_ref"] = _sig("i_ref", "A", word, i_max, "limit i_max")
+    S["i_meas"] = _sig("i_meas", "A", word, ranges.current, "plausibility range")
+    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
+    # state rows first: a state whose coefficients cannot reach its format gets a coarser one,
+    # which changes the scaling of every row reading it, so iterate until nothing changes
+    for _ in range(nk + 1):
+        changed = False
+        state_rows = []
+        for i in range(nk):
+            r, f = _row(f"x{i}", list(A[i]) + list(B[i]), srcs, S, word, acc, S[f"x{i}"].frac)
+            if f != S[f"x{i}"].frac:
+                s = S[f"x{i}"]
+                S[f"x{i}"] = Signal(s.name, s.unit, s.ctype, f, s.bound, s.source + " (coarsened)",
+                                    s.l1_bound, s.simulated_peak)
+                changed = True
+            state_rows.append(r)
+        if not changed:
+            break
+    out_row, f_out = _row("i_ref", list(C[0]) + list(D[0]), srcs, S, word, acc, S["i_ref"].frac)
+    if f_out != S["i_ref"].frac:
+        raise VerificationError(f"--precision {precision}: the upper output row cannot reach the "
+                                f"i_ref format {S['i_ref'].qformat}")
+    i_max_q = int(round(i_max * 2.0 ** S["i_ref"].frac))
+    lim = lambda name: min(int(round(getattr(ranges, name) * 2.0 ** S[name].frac)), (1 << (word - 1)) - 1)  # noqa: E731
+
+    # ---- current loop ---------------------------------------------------------------------
+    cl = dd.current_loop
+    k1, k2 = (float(v) for v in cl.Kd)
+    u_max = float(cl.u_max)
+    S["u"] = _sig("u", "V", word, ranges.voltage, "2 x supply (U is clamped to the supply)")
+    sigma_bound = (u_max + abs(k1) * ranges.current) / abs(k2) * 1.25
+    S["sigma"] = _sig("sigma", "A s", 32, 2 * sigma_bound, "(U_max + k1 I_range) / k2 x 1.25 x 2")
+    narrow = 16 if word == 16 else 0
+    S["sigma_n"] = Signal("sigma_n", "A s", f"int{word}_t", S["sigma"].frac - narrow, S["sigma"].bound,
+                          "sigma rounded to the word for the gain product")
+    u_row, f_u = _row("u_unsat", [-k1, -k2], ["i_meas", "sigma_n"], S, word, acc, S["u"].frac)
+    if f_u != S["u"].frac or u_row.shift < 1:
+        raise VerificationError(f"--precision {precision}: the current-loop gains do not fit the "
+                                "voltage format with a guard bit")
+    u_max_q = int(round(u_max * 2.0 ** S["u"].frac))
+    S["e"] = _sig("e", "A", word, ranges.current + i_max, "i_meas - i_ref (I_range + i_max)")
+    f_ea = max(S["i_meas"].frac, S["i_ref"].frac)
+    e_meas_mul, e_ref_mul = 1 << (f_ea - S["i_meas"].frac), 1 << (f_ea - S["i_ref"].frac)
+    e_shift = f_ea - S["e"].frac
+    du_bound = abs(k1) * ranges.current + abs(k2) * sigma_bound + u_max
+    S["du"] = _sig("du", "V", word, du_bound, "k1 I_range + k2 sigma_max + U_max (U_unsat - U)",
+                   frac=min(_frac_for(du_bound, word), S["u"].frac))
+    du_shift = S["u"].frac - S["du"].frac
+    ts = float(cl.ts)
+    kaw = float(cl.kaw_d) if cl.anti_windup == "back-calculation" else 0.0
+    if cl.anti_windup == "clamping":
+        raise ConfigError("current_loop.anti_windup", cl.anti_windup,
+                          "fixed point implements back-calculation or none")
+    sig_row, f_s = _row("sigma_inc", [ts, ts * kaw] if kaw else [ts], ["e", "du"] if kaw else ["e"],
+                        S, word, acc, S["sigma"].frac)
+    if f_s != S["sigma"].frac:
+        raise VerificationError(f"--precision {precision}: the integrator increment cannot reach "
+                                "the sigma format")
+    sigma_max_q = int(round(sigma_bound * 2.0 ** S["sigma"].frac))
+    amax = (1 << (acc - 1)) - 1
+    inc_max = ((sum(abs(c) for c, _, _ in sig_row.terms) * (1 << (word - 1))
+                + ((1 << (sig_row.shift - 1)) if sig_row.shift else 0)) >> sig_row.shift) + 1
+    e_acc_max = (1 << (word - 1)) * (e_meas_mul + e_ref_mul) + (1 << max(e_shift - 1, 0))
+    for what, v in (("sigma + increment", sigma_max_q + inc_max),
+                    ("sigma narrowing", sigma_max_q + (1 << max(narrow - 1, 0))),
+                    ("current error", e_acc_max), ("sigma (int32)", sigma_max_q + amax - (1 << 31) + 1)):
+        if v > amax:
+            raise VerificationError(f"--precision {precision}: {what} could overflow the accumulator")
+    notes = [
+        "integer q stands for q * 2^-frac; Qm.n with m = word - 1 - n (m may be negative)",
+        "upper-state ranges: " + ("l1 (peak-to-peak) guarantee for inputs within the plausibility "
+                                  "ranges (inputs beyond them are rejected: status RANGE)"
+                                  if tighten == "none" else
+                                  f"min(l1 guarantee, {margin:g} x simulated peak on bump and class-C road)"),
+        "i_ref is formed directly from the accumulator and clamped to +/- i_max (status SATURATED)",
+        "current-loop sigma is int32 for both word lengths" + (
+            "; the gain product uses sigma rounded to int16" if narrow else ""),
+    ]
+    plan = FixedPlan(precision=precision, word=word, acc=acc, nk=nk, ts_upper=float(dd.ts_upper),
+                     ts_lower=ts, ranges=ranges, signals=S, stroke_lim_q=lim("stroke"),
+                     body_velocity_lim_q=lim("body_velocity"), upper_output_row=out_row,
+                     upper_state_rows=tuple(state_rows), i_max_q=i_max_q,
+                     i_meas_lim_q=min(int(round(ranges.current * 2.0 ** S["i_meas"].frac)), (1 << (word - 1)) - 1),
+                     sigma_narrow_shift=narrow, cl_u_row=u_row, u_max_q=u_max_q,
+                     e_meas_mul=e_meas_mul, e_ref_mul=e_ref_mul, e_shift=e_shift, du_shift=du_shift,
+                     cl_sigma_row=sig_row, sigma_max_q=sigma_max_q, anti_windup=cl.anti_windup,
+                     notes=tuple(notes))
+    if check:
+        chk = check_quantized(dd, plan)
+        plan.checks.update(chk)
+        if not chk["stable"]:
+            raise VerificationError(
+                f"--precision {precision}: the quantized closed loop is unstable (max |z| = "
+                f"{chk['closed_loop_max_abs_pole_quantized']:.6f} upper loop, "
+                f"{chk['current_loop_max_abs_pole_quantized']:.6f} current loop); use a longer word")
+    return plan
+
+
+# ---------------------------------------------------------------------------------------------
+# the quantized design: effective coefficients, poles, margins, norms
+# ---------------------------------------------------------------------------------------------
+
+def quantized_upper(plan: FixedPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, Bd, Cd, Dd) the integer code realizes, in SI (state in real units, output in A):
+    coefficient_int * 2**(frac_src - F_row)."""
+    nk = plan.nk
+    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
+    idx = {s: j for j, s in enumerate(srcs)}
+
+    def vec(r: Row) -> np.ndarray:
+        v = np.zeros(len(srcs))
+        for c, s, _ in r.terms:
+            v[idx[s]] = c * 2.0 ** (plan.signals[s].frac - r.acc_frac)
+        return v
+    M = np.array([vec(r) for r in plan.upper_state_rows]).reshape(nk, len(srcs))
+    o = vec(plan.upper_output_row)
+    return M[:, :nk], M[:, nk:], o[None, :nk], o[None, nk:]
+
+
+def quantized_current_gains(plan: FixedPlan) -> tuple[float, float, float, float]:
+    """(k1, k2, ts, ts kaw) the integer current loop realizes (SI)."""
+    s = plan.signals
+    u = {src: c * 2.0 ** (s[src].frac - plan.cl_u_row.acc_frac) for c, src, _ in plan.cl_u_row.terms}
+    inc = {src: c * 2.0 ** (s[src].frac - plan.cl_sigma_row.acc_frac) for c, src, _ in plan.cl_sigma_row.terms}
+    return -u.get("i_meas", 0.0), -u.get("sigma_n", 0.0), inc.get("e", 0.0), inc.get("du", 0.0)
+
+
+def check_quantized(dd, plan: FixedPlan) -> dict:
+    """Poles, stability margin and H-infinity norm of the quantized vs the float design.
+
+    Upper loop: ZOH-sampled generalized plant with an ideal current loop (force = phi i_ref, no
+    clamp), :func:`codegen.discretize.discrete_closed_loop`; norm from held road velocity to the
+    performance output by :func:`codegen.discretize.dhinf_norm`. Current loop: the exact motor
+    discretization (ad, bd) with the effective integer gains.
+    """
+    from .discretize import dhinf_norm, discrete_closed_loop
+    from .plant import plant
+    params = dd.design.params
+    phi = params.motor.phi
+    p = plant(params, dd.design.scheme)
+    ts = float(dd.ts_upper)
+    out: dict = {}
+    mats = {"float": _upper_matrices(dd), "quantized": quantized_upper(plan)}
+    for tag, (a, b, c, d) in mats.items():
+        cl_ = discrete_closed_loop(p, a, b, phi * c, phi * d, ts)
+        rho = float(np.max(np.abs(np.linalg.eigvals(cl_.A))))
+        out[f"controller_poles_{tag}"] = [[float(z.real), float(z.imag)] for z in
+                                          sorted(np.linalg.eigvals(a), key=lambda z: (z.real, z.imag))]
+        out[f"closed_loop_max_abs_pole_{tag}"] = rho
+        out[f"hinf_norm_{tag}"] = dhinf_norm(cl_.A, cl_.Bw, cl_.Cz, cl_.Dz)[0] if rho < 1 else math.inf
+    out["closed_loop_stability_margin_quantized"] = 1.0 - out["closed_loop_max_abs_pole_quantized"]
+    out["closed_loop_stability_margin_float"] = 1.0 - out["closed_loop_max_abs_pole_float"]
+    out["hinf_norm_ratio"] = out["hinf_norm_quantized"] / out["hinf_norm_float"]
+    cl = dd.current_loop
+    for tag, (k1, k2, tse) in {"float": (cl.Kd[0], cl.Kd[1], cl.ts),
+                               "quantized": quantized_current_gains(plan)[:3]}.items():
+        Acl = np.array([[cl.ad - cl.bd * k1, -cl.bd * k2], [tse, 1.0]])
+        out[f"current_loop_max_abs_pole_{tag}"] = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    out["stable"] = bool(out["closed_loop_max_abs_pole_quantized"] < 1
+                         and out["current_loop_max_abs_pole_quantized"] < 1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# simulated ranges and closed-loop deviation (codegen.simulate, the project's simulator)
+# ---------------------------------------------------------------------------------------------
+
+def _float_controllers(dd):
+    from .discretize import DiscreteStateSpace
+    from .simulate import DiscreteLower, DiscreteUpper
+    params = dd.design.params
+    dss = DiscreteStateSpace(np.asarray(dd.Ad), np.asarray(dd.Bd), np.asarray(dd.Cd),
+                             np.asarray(dd.Dd), float(dd.ts_upper))
+    return DiscreteUpper(dss, params), DiscreteLower(dd.current_loop)
+
+
+def _roads(params, road_s: float):
+    from . import road
+    return (road.bump(params), road.iso8608(params.road.iso_class, params.road.speed_kmh, road_s,
+                                             params.road.seed))
+
+
+def simulated_peaks(dd, road_s: float = 10.0) -> dict:
+    """Peaks of the upper states along the float closed loop on the bump and ``road_s`` s of the
+    configured ISO road (the controller's inputs taken at the upper instants)."""
+    from .simulate import simulate
+    A, B, C, D = _upper_matrices(dd)
+    params = dd.design.params
+    peaks = np.zeros(A.shape[0])
+    ratio = int(round(dd.ts_upper / dd.ts_lower))
+    for rd in _roads(params, road_s):
+        up, lo = _float_controllers(dd)
+        r = simulate(params, rd, up, lo)
+        ys = r.states[:-1:ratio * r.substeps, :2]
+        x = np.zeros(A.shape[0])
+        for y in ys:
+            x = A @ x + B @ y
+            peaks = np.maximum(peaks, np.abs(x))
+    return {"x": peaks}
+
+
+METRIC_KEYS = ("peak_body_acc", "rms_body_acc", "peak_stroke_ratio", "peak_tyre_load_ratio",
+               "peak_force_ratio", "avg_power_regen_w")
+
+
+def closed_loop_deviation(dd, plan: FixedPlan, road_s: float = 5.0) -> dict:
+    """Relative deviation of the closed-loop metrics, bit-true integer controllers vs float, on the
+    bump and ``road_s`` s of the configured ISO road (codegen.simulate / codegen.energy.metrics).
+
+    Returns {road: {metric: {"float", "fixed", "rel"}}, "max_rel": largest |rel|}.
+    """
+    from .energy import metrics
+    from .simulate import simulate
+    params = dd.design.params
+    out: dict = {}
+    worst = 0.0
+    for rd in _roads(params, road_s):
+        up, lo = _float_controllers(dd)
+        mf = metrics(simulate(params, rd, up, lo), params)
+        mq = metrics(simulate(params, rd, FixedUpper(plan), FixedCurrentLoop(plan)), params)
+        row = {}
+        for k in METRIC_KEYS:
+            a, b = float(mf[k]), float(mq[k])
+            rel = (b - a) / abs(a) if a != 0 else 0.0
+            worst = max(worst, abs(rel))
+            row[k] = {"float": a, "fixed": b, "rel": rel}
+        out[rd.name] = row
+    out["max_rel"] = worst
+    out["note"] = (f"metrics of {plan.precision} (bit-true model) vs float along the bump and "
+                   f"{road_s:g} s of the ISO road; the reported bound of this word length")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# bit-true model (Python ints) of the emitted C
+# ---------------------------------------------------------------------------------------------
+
+def _rsr(v: int, s: int) -> int:
+    """Round-half-up right shift, as the C: (v + 2**(s-1)) >> s (Python >> is arithmetic)."""
+    return (v + (1 << (s - 1))) >> s if s > 0 else v
+
+
+def _fits(v: int, bits: int, what: str) -> int:
+    if not -(1 << (bits - 1)) <= v <= (1 << (bits - 1)) - 1:
+        raise OverflowError(f"{what} = {v} overflows int{bits}")
+    return v
+
+
+def _clamp(v: int, lo: int, hi: int) -> int:
+    return hi if v > hi else lo if v < lo else v
+
+
+def quantize(value: float, frac: int, bits: int) -> int:
+    """SI -> integer as the optional conversion file does: round half away from zero, saturate,
+    NaN -> 0."""
+    lo, hi = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+    if value != value:
+        return 0
+    v = value * 2.0 ** frac
+    if v >= hi:
+        return hi
+    if v <= lo:
+        return lo
+    return int(v + 0.5) if v >= 0 else -int(-v + 0.5)
+
+
+class FixedUpper:
+    """Bit-true model of ``<prefix>_upper_step``; also the simulator's upper protocol in SI.
+
+    ``step_int(stroke_q, body_velocity_q) -> i_ref_q`` performs exactly the emitted integer
+    operations (and raises OverflowError if any intermediate left its C type: the proof the C
+    cannot overflow, checked on every sample); ``status``/``faults`` as in the C.
+    ``step(y) -> i_ref (A)`` converts like the SI file (a non-finite input: 0 A, NONFINITE).
+    """
+
+    def __init__(self, plan: FixedPlan):
+        self.plan = plan
+        self.ts = plan.ts_upper
+        nk = plan.nk
+        idx = {f"x{j}": j for j in range(nk)}
+        idx.update({"stroke": nk, "body_velocity": nk + 1})
+        comp = lambda r: (tuple((c, idx[s]) for c, s, _ in r.terms), r.shift)  # noqa: E731
+        self._out = comp(plan.upper_output_row)
+        self._rows = tuple(comp(r) for r in plan.upper_state_rows)
+        self._fy = (plan.signals["stroke"].frac, plan.signals["body_velocity"].frac)
+        self._fi = plan.signals["i_ref"].frac
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = [0] * self.plan.nk
+        self.status = 0
+        self.faults = 0
+
+    def _acc(self, row, v) -> int:
+        terms, shift = row
+        acc = 0
+        for c, j in terms:
+            acc = _fits(acc + c * v[j], self.plan.acc, "accumulator")
+        return _fits(_rsr(acc, shift), self.plan.acc, "rounded accumulator")
+
+    def step_int(self, stroke: int, body_velocity: int) -> int:
+        p = self.plan
+        _fits(stroke, p.word, "stroke")
+        _fits(body_velocity, p.word, "body_velocity")
+        if not (-p.stroke_lim_q <= stroke <= p.stroke_lim_q
+                and -p.body_velocity_lim_q <= body_velocity <= p.body_velocity_lim_q):
+            self.status = STATUS_RANGE
+            self.faults |= self.status
+            return 0
+        status = 0
+        v = self.x + [stroke, body_velocity]
+        a = self._acc(self._out, v)
+        if a > p.i_max_q or a < -p.i_max_q:
+            a = _clamp(a, -p.i_max_q, p.i_max_q)
+            status |= STATUS_SATURATED
+        xn = []
+        for row in self._rows:
+            s = self._acc(row, v)
+            if s > p.wmax or s < p.wmin:
+                s = _clamp(s, p.wmin, p.wmax)
+                status |= STATUS_OVERFLOW
+            xn.append(s)
+        self.x = xn
+        self.status = status
+        self.faults |= status
+        return a
+
+    def step(self, y) -> float:
+        s, v = float(y[0]), float(y[1])
+        if not (math.isfinite(s) and math.isfinite(v)):
+            self.status = STATUS_NONFINITE
+            self.faults |= self.status
+            return 0.0
+        w = self.plan.word
+        return self.step_int(quantize(s, self._fy[0], w), quantize(v, self._fy[1], w)) * 2.0 ** -self._fi
+
+
+class FixedCurrentLoop:
+    """Bit-true model of ``<prefix>_current_step``; SI protocol ``step(i_ref, i_meas) -> U (V)``."""
+
+    def __init__(self, plan: FixedPlan):
+        self.plan = plan
+        self.ts = plan.ts_lower
+        self._fr = plan.signals["i_ref"].frac
+        self._fm = plan.signals["i_meas"].frac
+        self._fu = plan.signals["u"].frac
+        self.reset()
+
+    def reset(self) -> None:
+        self.sigma = 0
+        self.status = 0
+        self.faults = 0
+
+    def step_int(self, i_ref: int, i_meas: int) -> int:
+        p = self.plan
+        W, ACC = p.word, p.acc
+        _fits(i_ref, W, "i_ref")
+        _fits(i_meas, W, "i_meas")
+        if not -p.i_meas_lim_q <= i_meas <= p.i_meas_lim_q:
+            self.status = STATUS_RANGE
+            self.faults |= self.status
+            return 0
+        status = 0
+        i_ref = _clamp(i_ref, -p.i_max_q, p.i_max_q)   # defence in depth, as the float C
+        sn = self.sigma
+        if p.sigma_narrow_shift:
+            sn = _clamp(_rsr(sn, p.sigma_narrow_shift), p.wmin, p.wmax)
+        vals = {"i_meas": i_meas, "sigma_n": sn}
+        acc = 0
+        for c, s, _ in p.cl_u_row.terms:
+            acc = _fits(acc + c * vals[s], ACC, "accumulator")
+        uu = _fits(_rsr(acc, p.cl_u_row.shift), ACC, "U_unsat")
+        u = _clamp(uu, -p.u_max_q, p.u_max_q)
+        if u != uu:
+            status |= STATUS_SATURATED
+        e_acc = _fits(i_meas * p.e_meas_mul - i_ref * p.e_ref_mul, ACC, "current error")
+        e = _clamp(_rsr(e_acc, p.e_shift), p.wmin, p.wmax)
+        du = _clamp(_rsr(_fits(uu - u, ACC, "U_unsat - U"), p.du_shift), p.wmin, p.wmax)
+        vals = {"e": e, "du": du}
+        acc = 0
+        for c, s, _ in p.cl_sigma_row.terms:
+            acc = _fits(acc + c * vals[s], ACC, "accumulator")
+        inc = _rsr(acc, p.cl_sigma_row.shift)
+        self.sigma = _clamp(_fits(inc + self.sigma, ACC, "sigma + increment"), -p.sigma_max_q, p.sigma_max_q)
+        self.status = status
+        self.faults |= status
+        return u
+
+    def step(self, i_ref: float, i_meas: float) -> float:
+        if not (math.isfinite(i_ref) and math.isfinite(i_meas)):
+            self.status = STATUS_NONFINITE
+            self.faults |= self.status
+            return 0.0
+        w = self.plan.word
+        return self.step_int(quantize(float(i_ref), self._fr, w), quantize(float(i_meas), self._fm, w)) * 2.0 ** -self._fu
+
+
+# ---------------------------------------------------------------------------------------------
+# rendering
+# ---------------------------------------------------------------------------------------------
+
+def template_dir() -> Path:
+    """templates/fixed: installed package data (codegen/templates/fixed) or the source tree."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "templates" / "fixed", here.parent / "templates" / "fixed"):
+        if cand.is_dir():
+            return cand
+    raise FileNotFoundError("templates/fixed not found (package data missing)")
+
+
+def c_int(v: int, bits: int) -> str:
+    """An integer literal of the accumulator width (the most negative value has no literal)."""
+    m = "INT64_C" if bits == 64 else "INT32_C"
+    return f"({m}({v + 1}) - 1)" if v == -(1 << (bits - 1)) else f"{m}({v})"
+
+
+def prefix_for(precision: str) -> str:
+    """C symbol and file prefix of a fixed-point emission."""
+    return "regen_fx16" if precision == "fixed16" else "regen_fx32"
+
+
+def render_fixed(discrete_design, precision: str, target: str = "host", *, plan: FixedPlan | None = None,
+                 deviation: bool = True, **plan_kw) -> dict[str, bytes]:
+    """Render the fixed-point C files.
+
+    Returns {filename: bytes}: ``<prefix>.h``/``.c`` (the integer core, no floating point),
+    ``<prefix>_si.h``/``.c`` (optional SI <-> integer conversions, double) and
+    ``<prefix>_plan.json`` (Q-format table, quantization checks and, with ``deviation``, the
+    closed-loop metric deviation from float: the reported bound of this word length). The C is
+    portable C99 and the same for every ``target`` (recorded in the header).
+    """
+    import json
+
+    import jinja2
+    plan = plan or plan_fixed(discrete_design, precision, **plan_kw)
+    if deviation and "closed_loop_vs_float" not in plan.checks:
+        plan.checks["closed_loop_vs_float"] = closed_loop_deviation(discrete_design, plan)
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
+                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
+                             keep_trailing_newline=True)
+    prefix = prefix_for(precision)
+    ctx = {"plan": plan, "prefix": prefix, "PREFIX": prefix.upper(), "W": plan.word, "ACC": plan.acc,
+           "wt": f"int{plan.word}_t", "at": f"int{plan.acc}_t", "c_int": c_int, "target": target,
+           "scale": lambda f: f"2^{-f}", "signals": plan.signals,
+           "STATUS": {"RANGE": STATUS_RANGE, "SATURATED": STATUS_SATURATED, "OVERFLOW": STATUS_OVERFLOW,
+                      "NONFINITE": STATUS_NONFINITE},
+           "scheme": discrete_design.design.scheme, "params_sha256": discrete_design.design.params.digest()}
+    files = {}
+    for tpl, name in (("fixed.h.j2", f"{prefix}.h"), ("fixed.c.j2", f"{prefix}.c"),
+                      ("fixed_si.h.j2", f"{prefix}_si.h"), ("fixed_si.c.j2", f"{prefix}_si.c")):
+        files[name] = env.get_template(tpl).render(**ctx).encode()
+    files[f"{prefix}_plan.json"] = (json.dumps(plan.as_dict(), indent=1, sort_keys=True,
+                                               allow_nan=False) + "\n").encode()
+    return files

@@ -1,0 +1,53 @@
+/*
+ * startup.c -- reset handler and vector table for the QEMU Cortex-M boards (mps2-an386, microbit).
+ * Copies .data, zeroes .bss, enables the FPU when the build uses one, runs main() and hands its
+ * return value to the host through semihosting. Any fault ends the run with status 255.
+ */
+#include <stdint.h>
+#include "semihost.h"
+
+extern uint32_t __data_load[], __data_start[], __data_end[], __bss_start[], __bss_end[];
+extern uint32_t __stack_top[];
+int main(void);
+void Reset_Handler(void);
+void Fault_Handler(void);
+
+__attribute__((section(".vectors"), used))
+const uintptr_t vector_table[16] = {
+    (uintptr_t)__stack_top,
+    (uintptr_t)Reset_Handler,
+    (uintptr_t)Fault_Handler, /* NMI */
+    (uintptr_t)Fault_Handler, /* HardFault */
+    (uintptr_t)Fault_Handler, /* MemManage */
+    (uintptr_t)Fault_Handler, /* BusFault */
+    (uintptr_t)Fault_Handler, /* UsageFault */
+    0, 0, 0, 0,
+    (uintptr_t)Fault_Handler, /* SVC */
+    (uintptr_t)Fault_Handler, /* DebugMon */
+    0,
+    (uintptr_t)Fault_Handler, /* PendSV */
+    (uintptr_t)Fault_Handler, /* SysTick */
+};
+
+void Reset_Handler(void)
+{
+    uint32_t *src = __data_load;
+    uint32_t *dst;
+    for (dst = __data_start; dst < __data_end; ++dst, ++src) {
+        *dst = *src;
+    }
+    for (dst = __bss_start; dst < __bss_end; ++dst) {
+        *dst = 0u;
+    }
+#if defined(__ARM_FP)
+    /* CPACR: full access to CP10 and CP11 (the FPU) before any floating-point instruction */
+    *(volatile uint32_t *)0xE000ED88u |= (0xFu << 20);
+    __asm__ volatile("dsb\n\tisb" ::: "memory");
+#endif
+    semihost_exit(main());
+}
+
+void Fault_Handler(void)
+{
+    semihost_exit(255);
+}
