@@ -1,0 +1,172 @@
+"""Emission (codegen.emit): determinism, manifest, delegation, packaging of the templates."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen import params as P
+from codegen.emit import PRECISIONS, build, c_literal, function_signatures, template_dir
+from codegen.errors import ConfigError, UserError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@functools.lru_cache(maxsize=None)
+def _em(scheme="S1", precision="float"):
+    return build(P.load(None), scheme, precision=precision)
+
+
+def test_same_inputs_give_identical_bytes():
+    a = _em("S2")
+    b = build(P.load(None), "S2")
+    assert a.files == b.files
+    assert not any(b"2026" in v or b"time" in v.lower() for k, v in a.files.items() if k.endswith((".c", ".h")))
+
+
+def test_manifest_content():
+    em = _em("S1")
+    m = json.loads(em.files["manifest.json"])
+    for key in ("scheme", "mode", "method", "ts_upper", "ts_lower", "precision", "controller", "discrete",
+                "current_loop", "limits", "functions", "files", "guarantee", "not_guaranteed",
+                "inputs_sha256", "realization", "conditioning", "discrete_verification"):
+        assert key in m, key
+    assert (m["scheme"], m["mode"], m["method"], m["precision"]) == ("S1", "paper", "tustin", "float")
+    assert m["ts_upper"] == 1e-3 and m["ts_lower"] == 1e-4
+    assert m["inputs_sha256"] == P.load(None).digest()
+    dd = em.discrete
+    np.testing.assert_array_equal(np.array(m["discrete"]["Ad"]), dd.Ad)
+    np.testing.assert_array_equal(np.array(m["discrete"]["Dd"]), dd.Dd)
+    assert set(m["controller"]) == {"A", "B", "C", "D"}
+    np.testing.assert_allclose(np.array(m["controller"]["A"]), dd.design.controller.A, rtol=1e-9)
+    # the manifest's discrete matrices realize the same controller as the continuous one sampled
+    from scipy.signal import cont2discrete
+    c = m["controller"]
+    A, B, C, D, _ = cont2discrete(tuple(np.array(c[k]) for k in "ABCD"), m["ts_upper"], method="bilinear")
+    Ad, Bd, Cd, Dd = (np.array(m["discrete"][k]) for k in ("Ad", "Bd", "Cd", "Dd"))
+    for th in (0.01, 0.1, 1.0, 2.5):
+        z = np.exp(1j * th)
+        g0 = C @ np.linalg.solve(z * np.eye(4) - A, B) + D
+        g1 = Cd @ np.linalg.solve(z * np.eye(4) - Ad, Bd) + Dd
+        np.testing.assert_allclose(g1, g0, rtol=1e-6)
+    assert m["current_loop"]["Kd"] == pytest.approx(list(dd.current_loop.Kd))
+    assert m["limits"]["i_max_A"] == pytest.approx(1000 / 90) and m["limits"]["u_max_V"] == 48.0
+    names = {f["name"] for f in m["functions"]}
+    for blk in ("upper", "current", "ctrl"):
+        for fn in ("init", "reset", "step"):
+            assert f"regen_s1_{blk}_{fn}" in names
+    step = next(f for f in m["functions"] if f["name"] == "regen_s1_upper_step")
+    assert step["signature"] == ("regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, "
+                                 "regen_s1_real stroke, regen_s1_real body_velocity);")
+    for name, digest in m["files"].items():
+        assert hashlib.sha256(em.files[name]).hexdigest() == digest
+    assert set(m["files"]) == set(em.files) - {"manifest.json"}
+
+
+def test_header_states_design_and_guarantee():
+    txt = _em("S3").files["regen_s3_upper.c"].decode()
+    for s in ("scheme S3", "mode paper", "gamma", "1000 Hz", "tustin", P.load(None).digest(),
+              "Guarantee (paper mode)", "NOT guaranteed"):
+        assert s in txt, s
+
+
+def test_double_precision_and_literals():
+    d = _em("S1", "double").files["regen_s1_types.h"].decode()
+    assert "typedef double regen_s1_real;" in d
+    assert "typedef float regen_s1_real;" in _em("S1").files["regen_s1_types.h"].decode()
+    assert c_literal(0.1, "float") == "0.100000001f" and float(c_literal(0.1, "double")) == 0.1
+    assert c_literal(1.0, "float") == "1.0f" and c_literal(-0.0, "double") == "0.0"
+    for x in (1e-300, 123456.789, -3.3e-5):
+        assert float(c_literal(x, "double")) == x
+        assert np.float32(float(c_literal(x, "float")[:-1])) == np.float32(x)
+
+
+def test_function_signatures_parser():
+    sig = function_signatures({"a.h": b"void a_init(a_t *s);\nfloat a_step(a_t *s, float x);\n"})
+    assert [f["name"] for f in sig] == ["a_init", "a_step"]
+
+
+def test_bad_options_are_one_line_config_errors():
+    prm = P.load(None)
+    for kw, field in [({"precision": "quad"}, "--precision"), ({"target": "avr"}, "--target"),
+                      ({"method": "euler"}, "--method"), ({"rate_upper": -5.0}, "--rate-upper"),
+                      ({"rate_upper": float("nan")}, "--rate-upper"), ({"rate_lower": 0.0}, "--rate-lower"),
+                      ({"rate_upper": 300.0, "rate_lower": 3000.0}, "--rate-upper")]:
+        with pytest.raises(ConfigError) as e:
+            build(prm, "S1", **kw)
+        assert e.value.field == field and "\n" not in str(e.value), kw
+    with pytest.raises(UserError):
+        build(prm, "S4")
+
+
+def test_fixed_point_delegation_and_missing_module(monkeypatch):
+    import codegen.fixedpoint as fx  # written by another issue; must exist in this build
+    em = build(P.load(None), "S1", precision="fixed16")
+    m = em.manifest
+    assert m["precision"] == "fixed16" and "fixedpoint" in m
+    rendered = fx.render_fixed(em.discrete, "fixed16", "host")
+    for name, data in rendered.items():
+        assert em.files[name] == data
+    assert "Makefile" in em.files and any(f["name"].endswith("_step") for f in m["functions"])
+    monkeypatch.setitem(sys.modules, "codegen.fixedpoint", None)
+    with pytest.raises(ConfigError, match="fixed-point support not installed"):
+        build(P.load(None), "S1", precision="fixed32")
+    assert set(PRECISIONS) == {"float", "double", "fixed16", "fixed32"}
+
+
+def test_cortex_m_target_delegation():
+    import codegen.targets as tg  # written by another issue
+    em = build(P.load(None), "S1", target="cortex-m4f")
+    extra = tg.build_files("cortex-m4f", {k: v for k, v in em.files.items() if k != "manifest.json"})
+    for name in extra:
+        assert name in em.files
+    assert em.manifest["target"] == "cortex-m4f"
+
+
+def test_templates_found_and_shipped_in_the_wheel(tmp_path):
+    assert (template_dir() / "upper.c.j2").is_file()
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, src / name)
+    shutil.copytree(ROOT / "codegen", src / "codegen", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "templates", src / "templates", ignore=shutil.ignore_patterns("__pycache__"))
+    out = tmp_path / "wheel"
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+                           "-w", str(out), str(src)], capture_output=True, text=True)
+    assert proc.returncode == 0, ("pip wheel failed (needs the 'wheel' package: pip install -e .[test]): "
+                                  + proc.stderr[-2000:])
+    whl = next(out.glob("*.whl"))
+    names = set(zipfile.ZipFile(whl).namelist())
+    for tpl in (ROOT / "templates").rglob("*.j2"):
+        rel = tpl.relative_to(ROOT / "templates").as_posix()
+        assert f"codegen/templates/{rel}" in names, rel
+    # every package of the source tree is in the wheel (a new one must be listed in pyproject.toml)
+    for init in (ROOT / "codegen").rglob("__init__.py"):
+        rel = init.relative_to(ROOT).as_posix()
+        assert rel in names, f"{rel} missing from the wheel: add the package to [tool.setuptools] packages"
+    # a non-editable install of that wheel renders the same files (templates loaded from the package)
+    site = tmp_path / "site"
+    proc = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site),
+                           str(whl)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    code = ("import codegen, codegen.emit, json, hashlib; from codegen import params as P; "
+            "em = codegen.emit.build(P.load(None), 'S1'); "
+            "print(json.dumps([codegen.__file__, str(codegen.emit.template_dir()), "
+            "{k: hashlib.sha256(v).hexdigest() for k, v in em.files.items()}]))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(site)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    mod_file, tdir, digests = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert mod_file.startswith(str(site)) and tdir.startswith(str(site))
+    assert digests == {k: hashlib.sha256(v).hexdigest() for k, v in _em("S1").files.items()}
