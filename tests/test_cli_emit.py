@@ -1,0 +1,131 @@
+"""`gen-controller` (generate), `emit` and `check`: outputs, staleness of generated/, one-line errors
+with exit 2 that leave an existing output folder untouched."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from codegen.cli import main
+from codegen.emit import build, default_emissions, diff_tree, tree_files
+from codegen import params as P
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _snapshot(d: Path) -> dict:
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in d.rglob("*") if p.is_file()}
+
+
+def test_generated_is_up_to_date():
+    """generated/ equals a fresh generation (fails when templates or designs change without
+    regenerating: run `gen-controller`)."""
+    diffs = diff_tree(ROOT / "generated", tree_files(default_emissions()))
+    assert not diffs, f"generated/ is stale ({len(diffs)} differences, e.g. {diffs[:3]}): run gen-controller"
+
+
+def test_check_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)
+    assert main(["check"]) == 0
+    stale = tmp_path / "generated"
+    shutil.copytree(ROOT / "generated", stale)
+    p = stale / "S2" / "regen_s2_upper.c"
+    p.write_bytes(p.read_bytes().replace(b"i_ref = u / PHI;", b"i_ref = u / PHI * 2;"))
+    (stale / "S1" / "stray.txt").write_text("x")
+    capsys.readouterr()
+    assert main(["check", "--dir", str(stale)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "changed S2/regen_s2_upper.c" in err and "extra S1/stray.txt" in err
+
+
+def test_no_argument_writes_the_default_designs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main([]) == 0
+    assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == ["S1", "S2", "S3"]
+    assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
+    m = json.loads((tmp_path / "generated" / "S3" / "manifest.json").read_text())
+    assert (m["scheme"], m["mode"], m["precision"]) == ("S3", "paper", "float")
+
+
+def test_console_script_runs(tmp_path):
+    exe = shutil.which("gen-controller")
+    assert exe, "gen-controller not on PATH: pip install -e ."
+    proc = subprocess.run([exe, "emit", "--scheme", "S1", "--method", "zoh", "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "o" / "manifest.json").read_text())["method"] == "zoh"
+
+
+def test_emit_options(tmp_path):
+    out = tmp_path / "s2"
+    assert main(["emit", "--scheme", "S2", "--method", "tustin", "--rate-upper", "2000", "--rate-lower",
+                 "20000", "--precision", "double", "--delay", "--out", str(out)]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert (m["ts_upper"], m["ts_lower"], m["precision"], m["delay"]) == (5e-4, 5e-5, "double", True)
+    assert m["ratio"] == 10 and len(m["discrete"]["Ad"]) == 5
+    em = build(P.load(None), "S2", method="tustin", rate_upper=2000.0, rate_lower=20000.0,
+               precision="double", delay=True)
+    assert _snapshot(out) == em.files
+
+
+def _existing(tmp_path) -> Path:
+    out = tmp_path / "keep"
+    out.mkdir()
+    (out / "mine.txt").write_text("precious")
+    return out
+
+
+@pytest.mark.parametrize("argv,field", [
+    (["--method", "euler"], "--method"),
+    (["--rate-upper", "0"], "--rate-upper"),
+    (["--rate-upper", "-100"], "--rate-upper"),
+    (["--rate-upper", "nan"], "--rate-upper"),
+    (["--rate-upper", "250", "--rate-lower", "10000"], "--rate-upper"),  # < 2 x fastest pole (~187 Hz)
+    (["--rate-lower", "200"], "sampling.rate_lower"),                   # below the upper rate
+    (["--precision", "quad"], "--precision"),
+    (["--scheme", "S9"], "--scheme"),
+])
+def test_bad_option_one_line_exit_2_output_untouched(tmp_path, capsys, argv, field):
+    out = _existing(tmp_path)
+    before = _snapshot(out)
+    args = ["emit", "--scheme", "S1", "--out", str(out)]
+    args = args + argv if "--scheme" not in argv else ["emit", *argv, "--out", str(out)]
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and field in err and "Traceback" not in err, err
+    assert _snapshot(out) == before
+
+
+def test_refused_discretization_exit_2_output_untouched(tmp_path, capsys):
+    out = _existing(tmp_path)
+    cfg = tmp_path / "strict.toml"
+    cfg.write_text("[sampling]\nmax_norm_degradation = 0.0001\n")
+    capsys.readouterr()
+    assert main(["emit", "--scheme", "S1", "--method", "zoh", "--delay", "--config", str(cfg),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "refusing to emit" in err
+    assert _snapshot(out) == {"mine.txt": b"precious"}
+
+
+def test_unwritable_output_exit_2(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    capsys.readouterr()
+    assert main(["emit", "--scheme", "S1", "--out", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--out" in err and "\n" not in err
+    assert blocker.read_text() == "not a folder"
+    assert main(["generate", "--out", str(blocker / "gen")]) == 2
+
+
+def test_cli_via_python_m(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "codegen", "emit", "--scheme", "S1", "--method", "rk4",
+                           "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--method" in proc.stderr
