@@ -204,18 +204,33 @@ class PlantNode:
             self._samples(k)
 
     def run_realtime(self, faults: Faults, command_budget: float = 0.6) -> None:
-        """Wall-clock paced run; fills ``self.rt`` with latencies (s), misses and overruns."""
+        """Wall-clock paced run; fills ``self.rt``.
+
+        Cycle k starts at t0 + k T (or at once when the previous cycle overran). The plant sends
+        SuspSensor, waits for the cycle's MotorCommand at most ``command_budget`` T after sending,
+        then runs the cycle's samples. ``latency_s``: sensor sent -> command received (NaN: none
+        within the budget, the drive keeps its previous reference); ``missed``: no command within
+        the budget or the cycle ended after its period; ``late_start_s``: start behind schedule; ``slips``: cycles that started more than a period late
+        (the schedule is re-anchored there rather than run in a burst).
+        """
         ids = self.ids
         T = self.net.cycle_s
         lat = np.full(self.n_cycles, np.nan)
         overrun = np.zeros(self.n_cycles, dtype=bool)
         late_start = np.zeros(self.n_cycles)
         t0 = time.monotonic() + 0.05
+        slips = 0
         for k in range(self.n_cycles):
             t_k = t0 + k * T
             now = time.monotonic()
-            if now < t_k:
+            if now > t_k + T:            # a whole period behind: re-anchor instead of bursting
+                t0 = now - k * T
+                t_k = now
+                slips += 1
+            elif now < t_k:
                 time.sleep(t_k - now)
+            while self.bus.recv(0.0) is not None:   # stale commands (ECU timer cycles)
+                pass
             start = time.monotonic()
             late_start[k] = start - t_k
             if not faults.sensor_dropped(k):
@@ -223,12 +238,11 @@ class PlantNode:
             if k in faults.inject_sensor:
                 self._inject(faults.inject_sensor[k], None)
             if not faults.sensor_dropped(k):
-                budget = max(0.0, t_k + command_budget * T - time.monotonic())
-                msg, seen = self._wait_for(ids["MotorCommand"], timeout=budget)
+                msg, _ = self._wait_for(ids["MotorCommand"], timeout=command_budget * T)
                 if msg is not None:
                     lat[k] = time.monotonic() - start
-                if k in faults.inject_command:
-                    self._inject(faults.inject_command[k], bytes(msg.data) if msg is not None else None)
             self._samples(k)
-            overrun[k] = time.monotonic() > t_k + T
-        self.rt = {"latency_s": lat, "overrun": overrun, "late_start_s": late_start}
+            overrun[k] = time.monotonic() > max(t_k, start) + T
+        missed = ~np.isfinite(lat) | overrun
+        self.rt = {"latency_s": lat, "overrun": overrun, "late_start_s": late_start, "missed": missed,
+                   "slips": np.array(slips)}

@@ -159,7 +159,15 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
             vcan.delete_host_buses(buses)
         if r.returncode != 0:
             raise RuntimeError(f"vcan scenario failed (exit {r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
-    return [_collect(bench, sc, Path(r["dir"]), backend) for sc, r in zip(scenarios, runs)]
+    (bench.workdir / "backend.txt").write_text(backend)
+    return collect(bench, scenarios)
+
+
+def collect(bench: Bench, scenarios: list[Scenario]) -> list[ScenarioResult]:
+    """Read the results of an earlier :func:`run` of the same scenarios from ``bench.workdir``."""
+    backend = (bench.workdir / "backend.txt").read_text().strip()
+    return [_collect(bench, sc, bench.workdir / f"run-{i:02d}-{sc.name}", backend)
+            for i, sc in enumerate(scenarios)]
 
 
 def _net_options(net) -> dict:
@@ -201,7 +209,7 @@ def _collect(bench: Bench, sc: Scenario, d: Path, backend: str) -> ScenarioResul
     plant = arr
     info = json.loads((d / "info.json").read_text())
     sim = sim_result(bench.params, bench.road, arr, f"{bench.scheme} over vcan")
-    rt = {k: plant[k] for k in ("latency_s", "overrun", "late_start_s") if k in plant}
+    rt = {k: plant[k] for k in ("latency_s", "overrun", "late_start_s", "missed", "slips") if k in plant}
     log = d / "candump.log"
     return ScenarioResult(scenario=sc, sim=sim, ecu=info["ecu"], drive=info["drive"],
                           log=log if log.exists() else None, wall_s=info["wall_s"], rt=rt,
