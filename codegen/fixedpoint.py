@@ -541,6 +541,8 @@ def simulated_peaks(dd, road_s: float = 10.0) -> dict:
     return {"x": peaks}
 
 
+DEVIATION_MARGIN = 3.0
+DEVIATION_FLOOR = 1e-3
 METRIC_KEYS = ("peak_body_acc", "rms_body_acc", "peak_stroke_ratio", "peak_tyre_load_ratio",
                "peak_force_ratio", "avg_power_regen_w")
 
@@ -568,8 +570,11 @@ def closed_loop_deviation(dd, plan: FixedPlan, road_s: float = 5.0) -> dict:
             row[k] = {"float": a, "fixed": b, "rel": rel}
         out[rd.name] = row
     out["max_rel"] = worst
+    out["bound_rel"] = max(DEVIATION_MARGIN * worst, DEVIATION_FLOOR)
     out["note"] = (f"metrics of {plan.precision} (bit-true model) vs float along the bump and "
-                   f"{road_s:g} s of the ISO road; the reported bound of this word length")
+                   f"{road_s:g} s of the ISO road; bound_rel = max({DEVIATION_MARGIN:g} x max_rel, "
+                   f"{DEVIATION_FLOOR:g}) is the deviation this word length is reported to stay "
+                   "within on other stretches of road (margin for what 5 s did not excite)")
     return out
 
 

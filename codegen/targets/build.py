@@ -253,12 +253,14 @@ def host_compile(files: dict, sources: list[str], out_dir: str | Path, *, exe: s
     write_sources(out_dir, files)
     wf = list(WARN_FLAGS) if warn else ["-std=c99"]
     srcs = [str(out_dir / s) for s in sources]
+    libs = [f for f in flags if f.startswith("-l")]
+    flags = tuple(f for f in flags if not f.startswith("-l"))
     if shared:
         out = out_dir / shared
-        _run([cc, *wf, "-O2", "-fPIC", "-shared", *flags, "-I", str(out_dir), "-o", str(out), *srcs])
+        _run([cc, *wf, "-O2", "-fPIC", "-shared", *flags, "-I", str(out_dir), "-o", str(out), *srcs, *libs])
     else:
         out = out_dir / (exe or "a.out")
-        _run([cc, *wf, "-O2", *flags, "-I", str(out_dir), "-o", str(out), *srcs])
+        _run([cc, *wf, "-O2", *flags, "-I", str(out_dir), "-o", str(out), *srcs, *libs])
     return out
 
 

@@ -78,8 +78,8 @@ def _int_lit(v: int, bits: int) -> str:
 
 def pil_data_h(inputs: dict, ctype: str, *, floats: bool = False, bits: int = 32) -> str:
     n = len(inputs["stroke"])
-    if floats:
-        fmt = lambda seq: [f"{float(v):.9g}f" for v in seq]  # noqa: E731
+    if floats:  # 9 significant digits round-trip a float exactly
+        fmt = lambda seq: [f"{float(np.float32(v)):.8e}f" for v in seq]  # noqa: E731
     else:
         fmt = lambda seq: [_int_lit(int(v), bits) for v in seq]  # noqa: E731
     return ("/* pil_data.h -- fixed PIL input sequence (bump, class-C road, extreme section). Generated. */\n"
@@ -102,12 +102,36 @@ def pil_config_fixed(prefix: str, word: int) -> str:
             f"#define PIL_CURRENT_SAT(s) ((s)->status)\n")
 
 
+def float_api(prefix: str) -> dict:
+    """The API of the float emission (codegen.emit, precision float) for :func:`pil_config`."""
+    return {"headers": [f"{prefix}_upper.h", f"{prefix}_current.h"], "float": True,
+            "signal_t": f"{prefix}_real", "upper_t": f"{prefix}_upper_instance",
+            "upper_init": f"{prefix}_upper_init", "upper_step": f"{prefix}_upper_step",
+            "upper_fault": "(s)->status", "current_t": f"{prefix}_current_instance",
+            "current_init": f"{prefix}_current_init", "current_step": f"{prefix}_current_step",
+            "current_sat": "(s)->status"}
+
+
+def float_inputs(seq: dict, ranges, *, n_extreme: int = 200, seed: int = 1) -> dict:
+    """SI sequence plus an extreme section (values up to 4x the plausibility ranges: RANGE and
+    saturation paths) for the float build."""
+    rng = np.random.default_rng(seed)
+    ratio = seq["ratio"]
+    lims = np.array([ranges.stroke, ranges.body_velocity] + [ranges.current] * ratio)
+    ext = rng.uniform(-4.0, 4.0, size=(n_extreme, 2 + ratio)) * lims
+    ext[::2] *= 0.25
+    return {"stroke": list(seq["y"][:, 0]) + list(ext[:, 0]),
+            "body_velocity": list(seq["y"][:, 1]) + list(ext[:, 1]),
+            "i_meas": list(seq["i_meas"]) + list(ext[:, 2:].reshape(-1)), "ratio": ratio}
+
+
 def pil_config(api: dict) -> str:
-    """pil_config.h from an API description: keys header, float (bool), signal_t, upper_t,
+    """pil_config.h from an API description: keys headers, float (bool), signal_t, upper_t,
     upper_init, upper_step, upper_fault (macro body of s), current_t, current_init, current_step,
     current_sat (macro body of s)."""
+    inc = "".join(f"#include \"{h}\"\n" for h in api["headers"])
     return ("/* pil_config.h -- PIL harness mapped onto the generated API. Generated. */\n"
-            f"#include \"{api['header']}\"\n#define PIL_FLOAT {1 if api['float'] else 0}\n"
+            f"{inc}#define PIL_FLOAT {1 if api['float'] else 0}\n"
             f"#define PIL_SIGNAL_T {api['signal_t']}\n"
             f"#define PIL_UPPER_T {api['upper_t']}\n#define PIL_UPPER_INIT {api['upper_init']}\n"
             f"#define PIL_UPPER_STEP {api['upper_step']}\n#define PIL_UPPER_FAULT(s) ({api['upper_fault']})\n"
