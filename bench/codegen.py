@@ -26,6 +26,7 @@ if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.a
 
 import argparse  # noqa: E402
 import re  # noqa: E402
+import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -106,15 +107,16 @@ def instruction_counts(schemes, precisions=("float", "double"), n1=20000, n2=600
     for scheme in schemes:
         for prec in precisions:
             em = build(P.load(None), scheme, precision=prec)
-            d, cc, sources = sil._prepare(em.files, "gcc", sil.STRICT_FLAGS + ("-O2",), "bench")
-            (d / "src" / "bench_driver.c").write_text(DRIVER.format(p=em.prefix))
-            exe = d / "bench_driver"
-            srcs = [s for s in sources if s not in ("sil_shim.c",)] + ["bench_driver.c"]
-            sil._run_cc([cc, *sil.STRICT_FLAGS, "-O2", "-o", str(exe), *sorted(set(srcs))], d / "src")
+            d, cc, sources, src = sil._prepare(em.files, "gcc", sil.STRICT_FLAGS + ("-O2",), "bench")
+            (src / "bench_driver.c").write_text(DRIVER.format(p=em.prefix))
+            exe = src / "bench_driver"
+            srcs = [s for s in sources if s != "sil_shim.c"] + ["bench_driver.c"]
+            sil._run_cc([cc, *sil.STRICT_FLAGS, "-O2", "-o", str(exe), *srcs], src)
             slope = {}
             for block in (0, 1, 2, 3):
                 a, b = _callgrind_ir(exe, block, n1), _callgrind_ir(exe, block, n2)
                 slope[block] = (b - a) / (n2 - n1)
+            shutil.rmtree(src, ignore_errors=True)
             macs = _macs(em.discrete)
             for block in (1, 2, 3):
                 per = slope[block] - slope[0]

@@ -188,11 +188,13 @@ def _prefix_of(files: dict[str, bytes]) -> str:
 
 
 def _build_dir(files: dict[str, bytes], key: str) -> Path:
+    """Cache folder keyed by the sources, the shim/driver text, the compiler and the flags."""
     h = hashlib.sha256(key.encode())
+    prefix = _prefix_of(files)
+    h.update(shim_source(prefix).encode() + driver_source(prefix).encode())
     for name in sorted(files):
         h.update(name.encode() + b"\0" + files[name] + b"\0")
-    d = _cache_root() / h.hexdigest()[:24]
-    return d
+    return _cache_root() / h.hexdigest()[:24]
 
 
 def _run_cc(cmd: list[str], cwd: Path) -> None:
@@ -201,12 +203,13 @@ def _run_cc(cmd: list[str], cwd: Path) -> None:
         raise SilError(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr.strip()}")
 
 
-def _prepare(files: dict[str, bytes], compiler: str, flags: tuple[str, ...], kind: str) -> tuple[Path, str, list[str]]:
+def _prepare(files: dict[str, bytes], compiler: str, flags: tuple[str, ...], kind: str) -> tuple[Path, str, list[str], Path]:
+    """(cache folder, compiler path, source names, private source folder of this process)."""
     cc = find_compiler(compiler)
     prefix = _prefix_of(files)
     d = _build_dir(files, f"{kind}|{compiler}|{' '.join(flags)}")
-    src = d / "src"
-    src.mkdir(parents=True, exist_ok=True)
+    d.mkdir(parents=True, exist_ok=True)
+    src = Path(tempfile.mkdtemp(prefix="src.", dir=d))  # private: parallel workers never share files
     for name, data in files.items():
         if name.endswith((".c", ".h")):
             (src / name).write_bytes(data)
@@ -214,7 +217,7 @@ def _prepare(files: dict[str, bytes], compiler: str, flags: tuple[str, ...], kin
     if kind == "driver":
         (src / "sil_driver.c").write_text(driver_source(prefix))
     sources = sorted(n.name for n in src.glob("*.c"))
-    return d, cc, sources
+    return d, cc, sources, src
 
 
 def compile_library(files: dict[str, bytes], compiler: str = "gcc", *, opt: str = "-O2",
@@ -224,12 +227,14 @@ def compile_library(files: dict[str, bytes], compiler: str = "gcc", *, opt: str 
     Raises SilError if the compiler is missing or emits any diagnostic.
     """
     flags = STRICT_FLAGS + (opt, "-fPIC") + tuple(extra_flags)
-    d, cc, sources = _prepare(files, compiler, flags, "lib")
-    lib = d / "libsil.so"
+    lib = _build_dir(files, f"lib|{compiler}|{' '.join(flags)}") / "libsil.so"
     if not lib.exists():
-        tmp = d / f".libsil.{os.getpid()}.so"
-        _run_cc([cc, *flags, "-shared", "-o", str(tmp), *sources], d / "src")
-        os.replace(tmp, lib)
+        d, cc, sources, src = _prepare(files, compiler, flags, "lib")
+        try:
+            _run_cc([cc, *flags, "-shared", "-o", "libsil.so", *sources], src)
+            os.replace(src / "libsil.so", lib)
+        finally:
+            shutil.rmtree(src, ignore_errors=True)
     return lib
 
 
@@ -237,12 +242,14 @@ def compile_driver(files: dict[str, bytes], compiler: str = "gcc", *, sanitize: 
                    opt: str = "-O1") -> Path:
     """The file-fed driver executable (sanitized by default)."""
     flags = STRICT_FLAGS + (opt,) + (SANITIZE_FLAGS if sanitize else ())
-    d, cc, sources = _prepare(files, compiler, flags, "driver")
-    exe = d / "sil_driver"
+    exe = _build_dir(files, f"driver|{compiler}|{' '.join(flags)}") / "sil_driver"
     if not exe.exists():
-        tmp = d / f".sil_driver.{os.getpid()}"
-        _run_cc([cc, *flags, "-o", str(tmp), *sources], d / "src")
-        os.replace(tmp, exe)
+        d, cc, sources, src = _prepare(files, compiler, flags, "driver")
+        try:
+            _run_cc([cc, *flags, "-o", "sil_driver", *sources], src)
+            os.replace(src / "sil_driver", exe)
+        finally:
+            shutil.rmtree(src, ignore_errors=True)
     return exe
 
 

@@ -99,7 +99,7 @@ def test_refuses_a_sampled_loop_that_is_unstable():
     with pytest.raises(VerificationError, match="unstable"):
         discretize(fake)
     # the same controller sampled fast enough is accepted
-    prm_fast = P.override(prm, "sampling", rate_upper=20000.0, rate_lower=20000.0)
+    prm_fast = P.override(prm, "sampling", rate_upper=5000.0, rate_lower=10000.0)
     fast = dataclasses.replace(fake, params=prm_fast, current_loop=design_current_loop(prm_fast))
     assert discretize(fast).verification.stable
 
