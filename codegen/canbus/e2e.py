@@ -65,7 +65,7 @@ def crc_ok(data_id: int, frame: bytes) -> bool:
 
 
 # receiver verdicts (same numbering as the C enum)
-OK, REPEATED, JUMP, BAD_CRC, BAD_DLC, BAD_COUNTER_VALUE, INITIAL = 0, 1, 2, 3, 4, 5, 6
+OK, REPEATED, JUMP, BAD_CRC, BAD_DLC, BAD_COUNTER_VALUE, INITIAL, BAD_VALUE = 0, 1, 2, 3, 4, 5, 6, 7
 
 
 @dataclass

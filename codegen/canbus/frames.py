@@ -82,11 +82,20 @@ class _CMessage:
     sender: str
     data_id: int | None
     sigs: tuple[_CSignal, ...]
+    used_mask: int
 
 
 def _cmsg(m: MessageSpec) -> _CMessage:
     return _CMessage(m.name, snake(m.name), snake(m.name).upper(), m.frame_id, m.dlc, m.sender,
-                     m.data_id, tuple(_csig(s) for s in m.signals))
+                     m.data_id, tuple(_csig(s) for s in m.signals), used_bits(m))
+
+
+def used_bits(m: MessageSpec) -> int:
+    """Mask of the payload bits that belong to a signal (the rest must be sent as 0)."""
+    mask = 0
+    for s in m.signals:
+        mask |= ((1 << s.length) - 1) << s.start
+    return mask
 
 
 def context(net: Network) -> dict:
