@@ -113,14 +113,19 @@ def build_files(target: str, emission_files) -> dict[str, bytes]:
     """Build files for ``target`` given the emitted files (names -> bytes).
 
     Returns {name: bytes}: ``Makefile.<target>`` for every target and, for the Cortex-M targets,
-    ``<target>.ld``, ``startup.c``, ``semihost.c``, ``semihost.h``. Byte-identical for identical
-    inputs.
+    ``<target>.ld``, ``startup.c``, ``semihost.c``, ``semihost.h`` and ``<target>_build.json``
+    (:func:`.build.target_report`: text/data/bss and worst-case stack measured with
+    arm-none-eabi-gcc, or why they could not be). Byte-identical for identical inputs and toolchain.
     """
+    import json
     s = spec(target)
     srcs = controller_sources(emission_files)
     out = {f"Makefile.{target}": _makefile(target, srcs).encode()}
     if s.machine is not None:
+        from .build import target_report
         out[f"{target}.ld"] = linker_script(target).encode()
         for name in ("startup.c", "semihost.c", "semihost.h"):
             out[name] = data_text(name).encode()
+        rep = target_report(target, dict(emission_files))
+        out[f"{target}_build.json"] = (json.dumps(rep, indent=1, sort_keys=True) + "\n").encode()
     return out

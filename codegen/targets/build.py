@@ -71,7 +71,7 @@ def write_sources(out_dir: Path, files: dict) -> None:
 
 def cross_build(target: str, files: dict, sources: list[str], out_dir: str | Path, *,
                 defines: tuple[str, ...] = (), warn: bool = True, extra_flags: tuple[str, ...] = (),
-                elf_name: str = "image.elf", link: bool = True) -> Image:
+                elf_name: str = "image.elf", link: bool = True, keep: tuple[str, ...] = ()) -> Image:
     """Compile ``sources`` (names in ``files``, written to ``out_dir``) for a Cortex-M target and
     link them with startup.c and semihost.c into ``elf_name``.
 
@@ -98,7 +98,8 @@ def cross_build(target: str, files: dict, sources: list[str], out_dir: str | Pat
     elf = out_dir / elf_name
     if link:
         _run([gcc, *s.cpu_flags, "-nostartfiles", "-T", str(out_dir / f"{target}.ld"),
-              "-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs", "-o", str(elf),
+              "-Wl,--gc-sections", *[f"-Wl,--undefined={k}" for k in keep],
+              "--specs=nano.specs", "--specs=nosys.specs", "-o", str(elf),
               *[str(o) for o in objs.values()], "-lgcc"])
     return Image(target=target, elf=elf, objects=objs, su_files=sus)
 
@@ -201,6 +202,51 @@ def stack_usage(image: Image, functions: list[str]) -> dict:
         return own + (max(subs) if subs else 0)
     return {f: {"frame": frames.get(f), "worst_case": worst(f, ()),
                 "callees": sorted(_callees(image.elf, f))} for f in functions}
+
+
+def compiler_version() -> str:
+    return _run([require("arm-none-eabi-gcc"), "--version"]).stdout.splitlines()[0]
+
+
+def target_report(target: str, files: dict) -> dict:
+    """Sizes (text/data/bss per controller source and in total) and the worst-case stack of every
+    step function of an emission built for a Cortex-M target -- what the manifest records.
+
+    The controller sources are compiled with the target's flags, linked with the startup code and
+    an empty main that keeps every ``*_step`` function (so library helpers they call are present
+    and their frames counted). Without the toolchain: {"measured": False, "reason": ...}.
+    """
+    from . import controller_sources
+    s = spec(target)
+    srcs = [c for c in controller_sources(files) if not (c.endswith("_si.c") and not s.has_fpu)]
+    try:
+        version = compiler_version()
+    except ToolMissing as exc:
+        return {"target": target, "measured": False, "reason": str(exc)}
+    with tempfile.TemporaryDirectory() as td:
+        f = dict(files)
+        f["report_main.c"] = "int main(void);\nint main(void)\n{\n    return 0;\n}\n"
+        img = cross_build(target, f, srcs + ["report_main.c"], td, link=False)
+        steps = []
+        for src in srcs:
+            su = img.su_files[src]
+            if su.exists():
+                steps += [ln.split("\t")[0].split(":")[-1] for ln in su.read_text().splitlines()
+                          if ln.split("\t")[0].endswith("_step")]
+        img = cross_build(target, f, srcs + ["report_main.c"], td, keep=tuple(steps))
+        per = {src: object_sizes([img.objects[src]]) for src in srcs}
+        total = {k: sum(v[k] for v in per.values()) for k in ("text", "data", "bss")}
+        stack = stack_usage(img, steps)
+        soft = sorted(x for x in defined_symbols(img.elf) if re.match(r"__aeabi_[fd]", x))
+    flags = list(s.cpu_flags) + list(OPT_FLAGS)
+    return {"target": target, "measured": True, "compiler": version, "flags": flags,
+            "sources": srcs, "sizes": per, "sizes_total": total,
+            "stack_bytes": {fn: v["worst_case"] for fn, v in stack.items()},
+            "stack_frames": {fn: {"own": v["frame"], "callees": v["callees"]} for fn, v in stack.items()},
+            "soft_float_helpers_linked": soft,
+            "note": ("sizes of the controller objects alone (no startup, no harness); stack: own "
+                     "frame (-fstack-usage) + deepest callee chain (library helpers from their "
+                     "prologue); no recursion")}
 
 
 def qemu_command(target: str, elf: str | Path, *, icount: bool = False) -> list[str]:
