@@ -189,7 +189,8 @@ class DiscreteVerification:
     current_loop_max_abs_pole: float
 
     def as_dict(self) -> dict:
-        f = lambda x: float(f"{x:.7e}") if math.isfinite(x) else None  # noqa: E731
+        # 6 significant digits: what these numbers are good for, and stable across machines
+        f = lambda x: float(f"{x:.5e}") if math.isfinite(x) else None  # noqa: E731
         return {"stable": self.stable, "max_abs_pole": f(self.max_abs_pole),
                 "stability_margin": f(1.0 - self.max_abs_pole), "hinf_norm": f(self.hinf_norm),
                 "hinf_frequency_hz": f(self.hinf_frequency_hz),

@@ -208,7 +208,7 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
     d = dd.design
     v = d.verification
     cl = dd.current_loop
-    cpl = lambda arr: [[_round(z.real, 7), _round(z.imag, 7)] for z in  # noqa: E731
+    cpl = lambda arr: [[_round(z.real, 6), _round(z.imag, 6)] for z in  # noqa: E731
                        sorted(np.asarray(arr), key=lambda z: (round(z.real, 6), round(z.imag, 6)))]
     m = {
         "generator": GENERATOR,
@@ -218,9 +218,9 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
         "method": dd.method, "prewarp_hz": dd.prewarp_hz, "delay": dd.delay,
         "ts_upper": dd.ts_upper, "ts_lower": dd.ts_lower, "ratio": dd.ratio,
         "precision": precision, "target": target,
-        "gamma": _round(d.gamma, 7),
-        "continuous_verification": {"hinf_norm": _round(v.hinf_norm, 7),
-                                    "peak_bounds": [_round(b, 7) for b in v.peak_bounds],
+        "gamma": _round(d.gamma, 6),
+        "continuous_verification": {"hinf_norm": _round(v.hinf_norm, 6),
+                                    "peak_bounds": [_round(b, 6) for b in v.peak_bounds],
                                     "closed_loop_poles": cpl(v.closed_loop_poles),
                                     "controller_poles": cpl(v.controller_poles)},
         "controller": {k: _mat(getattr(d.controller, k)) for k in "ABCD"},
