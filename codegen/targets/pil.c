@@ -7,7 +7,8 @@
  * pil_config.h maps the PIL_* names onto the generated API (fixed or float).
  *
  * Build modes: default = print (host: stdio; target: semihosting); -DPIL_BENCH_UPPER=N or
- * -DPIL_BENCH_CURRENT=N = run N steps of one function and print nothing (instruction counting).
+ * -DPIL_BENCH_CURRENT=N = run N steps of one function and print nothing (instruction counting);
+ * with -DPIL_BENCH_BASELINE the same loop without the call.
  */
 #include <stdint.h>
 #include <string.h>
@@ -87,6 +88,14 @@ static void out_float(out_t *o, float v)
 #if defined(PIL_BENCH_UPPER) || defined(PIL_BENCH_CURRENT)
 /* keeps the result observable so that the calls are not optimised away */
 volatile PIL_SIGNAL_T pil_sink;
+#if defined(PIL_BENCH_BASELINE)
+/* the same loop without the call: its cost is subtracted ("call included", harness excluded) */
+#define BENCH_UPPER(s, a, b) ((PIL_SIGNAL_T)((a) + (b)))
+#define BENCH_CURRENT(s, a, b) ((PIL_SIGNAL_T)((a) + (b)))
+#else
+#define BENCH_UPPER(s, a, b) PIL_UPPER_STEP((s), (a), (b))
+#define BENCH_CURRENT(s, a, b) PIL_CURRENT_STEP((s), (a), (b))
+#endif
 
 int main(void)
 {
@@ -99,14 +108,14 @@ int main(void)
     (void)i;
 #if defined(PIL_BENCH_UPPER)
     for (k = 0u; k < (uint32_t)PIL_BENCH_UPPER; ++k) {
-        pil_sink = PIL_UPPER_STEP(&up, pil_stroke[i], pil_body_velocity[i]);
+        pil_sink = BENCH_UPPER(&up, pil_stroke[i], pil_body_velocity[i]);
         if (++i == PIL_N_UPPER) {
             i = 0u;
         }
     }
 #else
     for (k = 0u; k < (uint32_t)PIL_BENCH_CURRENT; ++k) {
-        pil_sink = PIL_CURRENT_STEP(&cur, pil_i_meas[j], pil_i_meas[i]);
+        pil_sink = BENCH_CURRENT(&cur, pil_i_meas[j], pil_i_meas[i]);
         if (++i == PIL_N_UPPER * PIL_RATIO) {
             i = 0u;
         }
