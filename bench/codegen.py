@@ -163,6 +163,9 @@ def main() -> None:
     schemes = args.schemes.split(",")
     instruction_counts(schemes)
     sil_speed(schemes[0], args.sil_seconds)
+    # Cortex-M0/M4F instruction counts and code size, float and fixed point (QEMU): issue 5
+    import runpy
+    runpy.run_path(os.path.join(os.path.dirname(os.path.abspath(__file__)), "codegen_targets.py"))["main"]([])
 
 
 if __name__ == "__main__":
