@@ -89,3 +89,12 @@ def test_m0_fixed_size_state_and_stack(precision):
     for fn, s in st.items():
         assert s["frame"] is not None and 0 < s["worst_case"] <= 256, (fn, s)
         assert s["worst_case"] >= s["frame"]
+
+
+def test_missing_tool_message_says_what_to_install(monkeypatch):
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(build.ToolMissing) as ei:
+        build.require("qemu-system-arm")
+    msg = str(ei.value)
+    assert "apt-get install" in msg and "qemu-system-arm" in msg and "gcc-arm-none-eabi" in msg
+    assert "\n" not in msg
