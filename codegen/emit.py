@@ -218,7 +218,7 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
         "method": dd.method, "prewarp_hz": dd.prewarp_hz, "delay": dd.delay,
         "ts_upper": dd.ts_upper, "ts_lower": dd.ts_lower, "ratio": dd.ratio,
         "precision": precision, "target": target,
-        "gamma": _round(d.gamma, 6),
+        "gamma": _round(d.gamma, 6), "rho_m2_s": _round(d.rho, 6),
         "continuous_verification": {"hinf_norm": _round(v.hinf_norm, 6),
                                     "peak_bounds": [_round(b, 6) for b in v.peak_bounds],
                                     "closed_loop_poles": cpl(v.closed_loop_poles),
@@ -288,7 +288,7 @@ def _round_current_loop(cl):
 def discrete_design(params, scheme: str, *, mode: str | None = None, method: str | None = None,
                     rate_upper: float | None = None, rate_lower: float | None = None,
                     prewarp_hz: float | None = None, delay: bool | None = None,
-                    realization: str = "modal"):
+                    realization: str = "modal", design_envelope: bool = False):
     """Params + options -> verified :class:`~codegen.discretize.DiscreteDesign` (as emitted).
 
     Options override ``params.sampling``; errors name the CLI option (``--rate-upper`` ...).
@@ -312,7 +312,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
         changes["delay"] = bool(delay)
     if changes:
         params = P.override(params, "sampling", **changes)
-    design = synthesize_cached(params, scheme, mode)
+    design = synthesize_cached(params, scheme, mode, design_envelope)
     dd = discretize(design, realization=realization,
                     upper_field="--rate-upper" if rate_upper is not None else "sampling.rate_upper",
                     lower_field="--rate-lower" if rate_lower is not None else "sampling.rate_lower")
@@ -325,7 +325,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
 def build(params, scheme: str, *, mode: str | None = None, method: str | None = None,
           rate_upper: float | None = None, rate_lower: float | None = None,
           prewarp_hz: float | None = None, delay: bool | None = None, precision: str = "float",
-          target: str = "host", realization: str = "modal") -> Emission:
+          target: str = "host", realization: str = "modal", design_envelope: bool = False) -> Emission:
     """Design, discretize, verify and render one scheme.
 
     Parameters
@@ -336,6 +336,8 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
     method, rate_upper, rate_lower, prewarp_hz, delay : override ``params.sampling`` (Hz, bool).
     precision : "float", "double", "fixed16" or "fixed32".
     target : "host", "cortex-m4f" or "cortex-m0".
+    realization : "modal" (default), "schur" or "direct" (:mod:`codegen.realize`).
+    design_envelope : rigorous mode: design for the guaranteed envelope (see ``synthesize``).
 
     Returns
     -------
@@ -352,7 +354,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
         raise ConfigError("--target", target, "allowed one of " + ", ".join(TARGETS))
     dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
                          rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
-                         realization=realization)
+                         realization=realization, design_envelope=design_envelope)
     extra: dict = {}
     if precision in ("float", "double"):
         files = render_float(dd, precision, target)

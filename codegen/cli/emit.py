@@ -24,7 +24,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--precision", default="float", help="float | double | fixed16 | fixed32")
     p.add_argument("--target", default="host", help="host | cortex-m4f | cortex-m0")
     p.add_argument("--realization", default="modal", help="modal (default) | schur | direct")
-    p.add_argument("--design-envelope", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--design-envelope", action="store_true",
+                   help="rigorous mode: design for the largest guaranteed road energy")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_config_argument(p)
     p.set_defaults(func=run)
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
                rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
                delay=args.delay, precision=args.precision, target=args.target,
-               realization=args.realization)
+               realization=args.realization, design_envelope=args.design_envelope)
     em.write(args.out, "--out")
     v = em.discrete.verification
     print(f"{args.out}: {em.prefix} ({em.precision}, {em.target}), {len(em.files)} files; "
