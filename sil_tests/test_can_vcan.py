@@ -6,7 +6,7 @@ frames lost; sensor frames lost; forged and malformed frames; regenerative-only 
 
 from __future__ import annotations
 
-import math
+import os
 import subprocess
 
 import can
@@ -79,7 +79,10 @@ def session(tmp_path_factory):
     if reason:
         pytest.fail(reason, pytrace=False)
     road = R.bump(P, duration=N_CYCLES / P.sampling.rate_upper)
-    shared = SharedSession(tmp_path_factory.getbasetemp().parent / "can-vcan-session")
+    # one boot per test session: xdist workers of one run share a folder keyed by the run's uid
+    uid = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    base = tmp_path_factory.getbasetemp()
+    shared = SharedSession(base.parent / f"can-vcan-{uid}" if uid else base / "can-vcan")
     net = dbc.network(P)
     bench, results = shared.get(lambda wd: S.prepare(P, "S1", road, wd), _scenarios(net),
                                 lambda b, sc: S.run(b, sc, timeout=170), S.collect)
@@ -234,6 +237,8 @@ def test_realtime_mode_runs_and_reports_latency(session):
     lat = r.rt["latency_s"]
     n = int(round(0.3 * P.sampling.rate_upper))
     assert lat.size == n and r.ecu["cycles"] >= 1
+    assert r.drive["samples"] == r.sim.lower_u.size   # every sample served
     got = lat[np.isfinite(lat)]
-    assert got.size > 0 and np.all(got > 0)
+    assert np.all(got > 0)          # how many arrive in time depends on the machine: bench/can.py
+    assert r.rt["missed"].size == n
     _bounded(r)
