@@ -121,8 +121,10 @@ def float_context(dd, precision: str, target: str) -> dict:
     out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
     state_exprs = []
     for i in range(nk):
-        terms = [(f"AD[{i}][{j}]", f"x{j}", Ad[i, j]) for j in range(nk)]
-        terms += [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
+        # input terms first: every row then starts with the same pattern, which lets compilers
+        # vectorize the rows (SLP) whatever the block structure of A
+        terms = [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
+        terms += [(f"AD[{i}][{j}]", f"x{j}", Ad[i, j]) for j in range(nk)]
         state_exprs.append(_dot(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification

@@ -86,10 +86,10 @@ regen_s2_real regen_s2_upper_step(regen_s2_upper_instance *s, regen_s2_real stro
     s->status = 0u;
 
     u = CD[0] * x0 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
-    s->xi[0] = AD[0][0] * x0 + AD[0][1] * x1 + BD[0][0] * stroke + BD[0][1] * body_velocity;
-    s->xi[1] = AD[1][0] * x0 + AD[1][1] * x1 + BD[1][0] * stroke + BD[1][1] * body_velocity;
-    s->xi[2] = AD[2][2] * x2 + AD[2][3] * x3 + BD[2][0] * stroke + BD[2][1] * body_velocity;
-    s->xi[3] = AD[3][2] * x2 + AD[3][3] * x3 + BD[3][0] * stroke + BD[3][1] * body_velocity;
+    s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
+    s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][0] * x0 + AD[1][1] * x1;
+    s->xi[2] = BD[2][0] * stroke + BD[2][1] * body_velocity + AD[2][2] * x2 + AD[2][3] * x3;
+    s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
 
     i_ref = u / PHI;
     if (i_ref > I_MAX) {
