@@ -138,8 +138,9 @@ def test_candump_log_decodes_with_cantools_ids_counts_counters_crcs(session):
             assert d[0] == crc8_p01_by_division(data_id, d[1:]), m.name
             counters.append(int(sig["AliveCounter"]))
         assert counters == [k % 15 for k in range(N_CYCLES)], m.name
-    sync = [harness.decode_message(0x7F0, d)["Cycle"] for d in by_id[0x7F0]]
-    assert sync == list(range(N_CYCLES))
+    done = [harness.decode_message(0x7F1, d)["Cycle"] for d in by_id[0x7F1]]
+    assert done == list(range(N_CYCLES))
+    assert 0x7F0 not in by_id                       # SimSyncA only stands in for a dropped sensor frame
     # the log is readable by python-can and by can-utils
     assert sum(1 for _ in can.LogReader(str(log))) == len(frames)
     out = subprocess.run(["log2long"], stdin=open(log), capture_output=True, text=True, check=True).stdout

@@ -204,7 +204,7 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
         ), cycle, 0x0A21, "Motor drive status")
     harness = tuple(MessageSpec(n, i, 4, snd, (rcv,), (SignalSpec("Cycle", 0, 32),), cycle, None, c)
                     for n, i, snd, rcv, c in (
-                        ("SimSyncA", 0x7F0, "SIM", "SUSP_ECU", "lock-step: sensor phase of the cycle is over"),
+                        ("SimSyncA", 0x7F0, "SIM", "SUSP_ECU", "lock-step: a cycle without a sensor frame"),
                         ("SimEcuDone", 0x7F1, "SUSP_ECU", "MOTOR_DRIVE",
                          "lock-step: ECU finished the cycle; the drive latches on it"),
                         ("SimEnd", 0x7F3, "SIM", "SUSP_ECU", "lock-step: scenario over, nodes exit")))

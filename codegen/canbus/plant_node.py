@@ -9,13 +9,14 @@ It plays three roles of the simulation bench:
   motor drive on the bench link (``susp_hil.h``; raw AF_CAN socket, CAN FD, because a python-can
   round trip costs about 3x more system calls and this link carries 10 exchanges per cycle).
 
-Lock-step cycle k (deterministic): SuspSensor(k) [unless dropped], injected frames, SimSyncA(k);
-the ECU runs on SimSyncA and sends MotorCommand(k), then SimEcuDone(k); the drive, which reads the
-vehicle bus until SimEcuDone(k), latches the cycle's reference, sends MotorStatus(k) and only then
-serves the bench link, where the plant has already queued the first PowerSense of the cycle. The
-vehicle frames travel on one interface, so every receiver sees them in this order, and the plant
-needs no vehicle-bus reads at all (two sends per cycle: python-can costs ~3 system calls per
-operation, about 8 us each under user-mode-linux). Injected commands precede the genuine one of
+Lock-step cycle k (deterministic): injected frames, then SuspSensor(k) -- or SimSyncA(k) when
+the scenario drops the sensor frame. The ECU runs its cycle on the first valid sensor frame (or on
+SimSyncA) and sends MotorCommand(k), then SimEcuDone(k); the drive, which reads the vehicle bus
+until SimEcuDone(k), latches the cycle's reference, sends MotorStatus(k) and only then serves the
+bench link, where the plant has already queued the first PowerSense of the cycle. The vehicle
+frames travel on one interface, so every receiver sees them in this order, and the plant needs no
+vehicle-bus reads at all: one python-can send per cycle (python-can costs ~3 system calls per
+operation, about 8 us each under user-mode-linux). Injected frames precede the genuine ones of
 the cycle; "replay" repeats the genuine command of the previous cycle.
 
 Real time: the same frames without SimSync*, paced by the wall clock at the upper rate; the plant
@@ -46,7 +47,7 @@ class Faults:
 
     drop_sensor : [(first, last)] cycles without a SuspSensor frame.
     inject_sensor / inject_command : {cycle: [(id, data hex, kind)]} frames the bench adds to the
-        vehicle bus before SimSyncA (sensor-phase frames first); ``kind`` "replay" sends a copy of
+        vehicle bus before the cycle's sensor frame (sensor-phase frames first); ``kind`` "replay" sends a copy of
         the previous cycle's genuine MotorCommand (data ignored).
     """
 
@@ -191,8 +192,6 @@ class PlantNode:
         ids = self.ids
         last_cmd = None
         for k in range(self.n_cycles):
-            if not faults.sensor_dropped(k):
-                self._sensor(k)
             if k in faults.inject_sensor:
                 self._inject(faults.inject_sensor[k], None)
             if k in faults.inject_command:
@@ -200,7 +199,10 @@ class PlantNode:
                     if m.arbitration_id == ids["MotorCommand"]:
                         last_cmd = bytes(m.data)
                 self._inject(faults.inject_command[k], last_cmd)
-            self._sync("SimSyncA", k)
+            if faults.sensor_dropped(k):
+                self._sync("SimSyncA", k)
+            else:
+                self._sensor(k)
             self._samples(k)
 
     def run_realtime(self, faults: Faults, command_budget: float = 0.6) -> None:
