@@ -226,8 +226,7 @@ def _fmt(x: float) -> str:
     return repr(float(x)) if x != int(x) or abs(x) >= 1e15 else str(int(x))
 
 
-def dbc_text(net: Network, harness: bool = False) -> str:
-    """The DBC of the vehicle network (``harness``: of the simulation-bench frames instead)."""
+def _template_text(net: Network, harness: bool) -> str:
     msgs = net.harness if harness else net.messages
     nodes = ("SIM", "SUSP_ECU", "MOTOR_DRIVE") if harness else ("SENSOR", "SUSP_ECU", "MOTOR_DRIVE")
     return _env().get_template("suspension.dbc.j2").render(
@@ -236,9 +235,16 @@ def dbc_text(net: Network, harness: bool = False) -> str:
 
 
 def database(net: Network, harness: bool = False):
-    """The DBC parsed by cantools (``cantools.database.can.Database``)."""
+    """The network as a cantools ``Database`` (parsed from ``templates/can/suspension.dbc.j2``;
+    cantools validates layout, ranges, attributes and value tables while parsing)."""
     import cantools
-    return cantools.database.load_string(dbc_text(net, harness), database_format="dbc")
+    return cantools.database.load_string(_template_text(net, harness), database_format="dbc", strict=True)
+
+
+def dbc_text(net: Network, harness: bool = False) -> str:
+    """The DBC file of the vehicle network (``harness``: of the simulation-bench frames), written by
+    cantools from :func:`database`, so the file is exactly what cantools reads back."""
+    return database(net, harness).as_dbc_string()
 
 
 def quantisation(net: Network) -> dict[str, float]:
