@@ -185,6 +185,11 @@ class FixedPlan:
     notes: tuple = ()
 
     @property
+    def ratio(self) -> int:
+        """Current-loop samples per upper sample."""
+        return int(round(self.ts_upper / self.ts_lower))
+
+    @property
     def wmin(self) -> int:
         return -(1 << (self.word - 1))
 
@@ -219,37 +224,48 @@ class FixedPlan:
 # range analysis and quantization
 # ---------------------------------------------------------------------------------------------
 
-def l1_gains(A, B, C, D, *, tol: float = 1e-12, max_samples: int = 1_000_000) -> tuple[np.ndarray, np.ndarray]:
+def l1_gains(A, B, C, D, *, tol: float = 1e-9, max_samples: int = 50_000_000,
+             chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
     """l1 (peak-to-peak) gains of x[k+1] = A x + B y, out = C x + D y, element-wise per input.
 
     Returns
     -------
-    (Gx, Gout) : shapes (nk, ny) and (nout, ny), the sums over k of |impulse response|, so that
-        |x_i[k]| <= sum_j Gx[i, j] max|y_j| for every bounded input sequence from x[0] = 0. The sum is
-        truncated once the tail bound ||A^k||_2 ||B|| ||C'|| / (1 - ||A^k||^(1/k)) (a geometric series
-        on the computed norm) is below ``tol`` relative; the returned gains include that tail.
+    (Gx, Gout) : shapes (nk, ny) and (nout, ny), upper bounds of the sums over k of |impulse
+        response|, so that |x_i[k]| <= sum_j Gx[i, j] max|y_j| for every bounded input sequence from
+        x[0] = 0. The impulse response is summed in chunks (A^0..A^(K-1) by doubling); the tail after
+        N samples is bounded rigorously by q T / (1 - q) with q = ||A^N||_inf < 1 and T the sum of
+        the column max-norms so far (from |A^(N+r) b| <= q ||A^r b||_inf). Summation stops when that
+        tail is below ``tol`` of the sum; the returned gains include it.
     """
     A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
-    if A.size and np.max(np.abs(np.linalg.eigvals(A))) >= 1:
+    n = A.shape[0]
+    if n and np.max(np.abs(np.linalg.eigvals(A))) >= 1:
         raise VerificationError("l1 gain: the controller realization is not Schur stable; no finite "
                                 "fixed-point range exists")
+    P = np.eye(n)[None]
+    while P.shape[0] < chunk:            # P[k] = A^k, k < chunk
+        P = np.concatenate([P, np.einsum("ij,kjl->kil", np.linalg.matrix_power(A, P.shape[0]), P)])
+    AK = np.linalg.matrix_power(A, chunk)
     Gx = np.zeros(B.shape)
     Go = np.abs(D).copy()
-    M = B.copy()
-    Ak = np.eye(A.shape[0])
-    nb, nc = np.linalg.norm(B, 2), max(1.0, np.linalg.norm(C, 2))
-    for k in range(1, max_samples + 1):
-        Gx += np.abs(M)
-        Go += np.abs(C @ M)
-        M = A @ M
-        Ak = A @ Ak
-        if k % 128 == 0:
-            nrm = np.linalg.norm(Ak, 2)
-            if nrm < 1:
-                r = nrm ** (1.0 / k)
-                tail = nrm * nb * nc / (1.0 - r) if r < 1 else math.inf
-                if tail < tol * max(float(np.max(Gx)), 1e-300):
-                    return Gx + tail, Go + tail
+    T = np.zeros(B.shape[1])            # sum_k ||A^k b_j||_inf
+    To = np.zeros(B.shape[1])
+    M = B.copy()                        # A^N B
+    AN = np.eye(n)
+    for N in range(0, max_samples, chunk):
+        H = P @ M                       # (chunk, n, ny)
+        Gx += np.abs(H).sum(axis=0)
+        HO = np.einsum("ij,kjl->kil", C, H)
+        Go += np.abs(HO).sum(axis=0)
+        T += np.abs(H).max(axis=1).sum(axis=0)
+        To += np.abs(HO).max(axis=1).sum(axis=0)
+        M = AK @ M
+        AN = AK @ AN
+        q = float(np.max(np.abs(AN).sum(axis=1))) if n else 0.0
+        if q < 1:
+            tail, tail_o = q * T / (1 - q), q * np.abs(C).sum(axis=1).max() * T / (1 - q)
+            if np.max(tail) <= tol * max(float(np.max(Gx)), 1e-300) and np.max(tail_o) <= tol * max(float(np.max(Go)), 1e-300):
+                return Gx + tail[None, :], Go + tail_o[None, :]
     raise VerificationError("l1 gain: impulse response did not decay within the sample budget")
 
 
@@ -361,7 +377,8 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
     out_row, f_out = _row("i_ref", list(C[0]) + list(D[0]), srcs, S, word, acc, S["i_ref"].frac)
     if f_out != S["i_ref"].frac:
         raise VerificationError(f"--precision {precision}: the upper output row cannot reach the "
-                                f"i_ref format {S['i_ref'].qformat}")
+                                f"i_ref format {S['i_ref'].qformat} (coefficients too large for the "
+                                "word); use fixed32 or the modal realization")
     i_max_q = int(round(i_max * 2.0 ** S["i_ref"].frac))
     lim = lambda name: min(int(round(getattr(ranges, name) * 2.0 ** S[name].frac)), (1 << (word - 1)) - 1)  # noqa: E731
 
@@ -740,6 +757,28 @@ class FixedCurrentLoop:
             return 0.0
         w = self.plan.word
         return self.step_int(quantize(float(i_ref), self._fr, w), quantize(float(i_meas), self._fm, w)) * 2.0 ** -self._fu
+
+
+class FixedTwoLayer:
+    """Bit-true model of ``<prefix>_ctrl_step``: the upper step every ``ratio`` current-loop samples
+    (its i_ref held in between), then the current step."""
+
+    def __init__(self, plan: FixedPlan):
+        self.upper, self.current = FixedUpper(plan), FixedCurrentLoop(plan)
+        self.ratio = plan.ratio
+        self.reset()
+
+    def reset(self) -> None:
+        self.upper.reset()
+        self.current.reset()
+        self.i_ref = 0
+        self.tick = 0
+
+    def step_int(self, stroke: int, body_velocity: int, i_meas: int) -> int:
+        if self.tick == 0:
+            self.i_ref = self.upper.step_int(stroke, body_velocity)
+        self.tick = self.tick + 1 if self.tick + 1 < self.ratio else 0
+        return self.current.step_int(self.i_ref, i_meas)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -32,19 +32,19 @@ def require_tools(*tools: str) -> None:
 
 
 @functools.lru_cache(maxsize=None)
-def dd():
+def dd(scheme: str = "S1"):
     from codegen.emit import discrete_design
-    return discrete_design(P.load(None), "S1")
+    return discrete_design(P.load(None), scheme)
 
 
 @functools.lru_cache(maxsize=None)
-def plan(precision: str, tighten: str = "none"):
-    return fp.plan_fixed(dd(), precision, tighten=tighten, margin=1.0)
+def plan(precision: str, tighten: str = "none", scheme: str = "S1"):
+    return fp.plan_fixed(dd(scheme), precision, tighten=tighten, margin=1.0)
 
 
 @functools.lru_cache(maxsize=None)
-def files(precision: str, tighten: str = "none") -> dict:
-    return fp.render_fixed(dd(), precision, plan=plan(precision, tighten), deviation=False)
+def files(precision: str, tighten: str = "none", scheme: str = "S1") -> dict:
+    return fp.render_fixed(dd(scheme), precision, plan=plan(precision, tighten, scheme), deviation=False)
 
 
 @functools.lru_cache(maxsize=None)
@@ -54,8 +54,8 @@ def float_emission(target: str = "host"):
 
 
 @functools.lru_cache(maxsize=None)
-def sequence() -> dict:
-    return pil.reference_sequence(dd())
+def sequence(scheme: str = "S1") -> dict:
+    return pil.reference_sequence(dd(scheme))
 
 
 def _key(files_: dict, *extra) -> str:
@@ -95,6 +95,15 @@ class FixedLib:
                                  v.ctypes.data_as(ctypes.c_void_p), out.ctypes.data_as(ctypes.c_void_p),
                                  st.ctypes.data_as(ctypes.c_void_p))
         return out, st
+
+    def batch_ctrl(self, stroke, body_velocity, i_meas):
+        n = len(i_meas)
+        a, b, c = (np.ascontiguousarray(x, self.np_t) for x in (stroke, body_velocity, i_meas))
+        out = np.zeros(n, self.np_t)
+        self.lib.sil_batch_ctrl(ctypes.c_uint32(n), a.ctypes.data_as(ctypes.c_void_p),
+                                b.ctypes.data_as(ctypes.c_void_p), c.ctypes.data_as(ctypes.c_void_p),
+                                out.ctypes.data_as(ctypes.c_void_p))
+        return out
 
     def batch_current(self, i_ref, i_meas):
         n = len(i_ref)
@@ -146,21 +155,22 @@ class CCurrent:
         return self.lib.lib.sil_current_step(self.buf, a, b, ctypes.byref(self.st)) * 2.0 ** -p.signals["u"].frac
 
 
-def _sil_sources(precision: str, tighten: str) -> tuple[dict, list[str]]:
+def _sil_sources(precision: str, tighten: str, scheme: str = "S1") -> tuple[dict, list[str]]:
     prefix = fp.prefix_for(precision)
-    f = dict(files(precision, tighten))
+    f = dict(files(precision, tighten, scheme))
     f["sil_batch.c"] = build.data_text("sil_batch.c")
-    f["pil_config.h"] = pil.pil_config_fixed(prefix, plan(precision, tighten).word)
+    f["pil_config.h"] = pil.pil_config_fixed(prefix, plan(precision, tighten, scheme).word)
     return f, [f"{prefix}.c", "sil_batch.c"]
 
 
 @functools.lru_cache(maxsize=None)
-def host_lib(precision: str, tighten: str = "none", cc: str = "gcc", flags: tuple = ()) -> FixedLib:
+def host_lib(precision: str, tighten: str = "none", cc: str = "gcc", flags: tuple = (),
+             scheme: str = "S1") -> FixedLib:
     require_tools(cc)
-    f, srcs = _sil_sources(precision, tighten)
+    f, srcs = _sil_sources(precision, tighten, scheme)
     d = build.cache_dir("sil-" + _key(f, cc, flags))
     so = build.host_compile(f, srcs, d, shared="libfx.so", cc=cc, flags=flags)
-    return FixedLib(so, plan(precision, tighten).word)
+    return FixedLib(so, plan(precision, tighten, scheme).word)
 
 
 def ubsan_exe(precision: str, tighten: str, cc: str, inputs: dict):

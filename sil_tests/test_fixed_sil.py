@@ -187,3 +187,25 @@ def test_closed_loop_metrics_of_the_c(precision):
             worst = max(worst, rel)
             assert rel <= bound, f"{precision} {rd.name} {k}: C {mc[k]:.6g} float {mf[k]:.6g} ({rel:.2%} > {bound:.2%})"
     assert worst > 0  # quantization is visible: the comparison is not vacuous
+
+
+@pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
+@pytest.mark.parametrize("precision", fc.PRECISIONS)
+def test_all_schemes_and_the_two_layer_block(scheme, precision):
+    """Every scheme's emission (upper, current and the scheduled two-layer ctrl block) equals the
+    model over the PIL sequence of that scheme (bump, class-C road, extreme section)."""
+    p = fc.plan(precision, "none", scheme)
+    lib = fc.host_lib(precision, "none", "gcc", (), scheme)
+    ins = fc.pil.fixed_inputs(p, fc.sequence(scheme))
+    r = ins["ratio"]
+    S = np.repeat(np.asarray(ins["stroke"]), r)      # the ctrl block samples them every r-th step
+    V = np.repeat(np.asarray(ins["body_velocity"]), r)
+    I = np.asarray(ins["i_meas"])
+    c = lib.batch_ctrl(S, V, I)
+    m = fp.FixedTwoLayer(p)
+    want = np.array([m.step_int(int(a), int(b), int(i)) for a, b, i in zip(S, V, I)])
+    assert np.array_equal(c, want)
+    # the ctrl block is exactly upper + current on the same schedule
+    up, st = lib.batch_upper(np.asarray(ins["stroke"]), np.asarray(ins["body_velocity"]))
+    u2, _ = lib.batch_current(np.repeat(up, r), I)
+    assert np.array_equal(c, u2)

@@ -99,7 +99,9 @@ def pil_config_fixed(prefix: str, word: int) -> str:
             f"#define PIL_UPPER_STEP {prefix}_upper_step\n#define PIL_UPPER_FAULT(s) ((s)->status)\n"
             f"#define PIL_CURRENT_T {prefix}_current_instance\n#define PIL_CURRENT_INIT {prefix}_current_init\n"
             f"#define PIL_CURRENT_STEP {prefix}_current_step\n"
-            f"#define PIL_CURRENT_SAT(s) ((s)->status)\n")
+            f"#define PIL_CURRENT_SAT(s) ((s)->status)\n"
+            f"#define PIL_CTRL_T {prefix}_ctrl_instance\n#define PIL_CTRL_INIT {prefix}_ctrl_init\n"
+            f"#define PIL_CTRL_STEP {prefix}_ctrl_step\n")
 
 
 def float_api(prefix: str) -> dict:

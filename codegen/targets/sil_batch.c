@@ -76,3 +76,19 @@ void sil_batch_current(uint32_t n, const PIL_SIGNAL_T *i_ref, const PIL_SIGNAL_T
         status[k] = (unsigned int)PIL_CURRENT_SAT(&s);
     }
 }
+
+#if defined(PIL_CTRL_T)
+void sil_batch_ctrl(uint32_t n, const PIL_SIGNAL_T *stroke, const PIL_SIGNAL_T *body_velocity,
+                    const PIL_SIGNAL_T *i_meas, PIL_SIGNAL_T *u);
+
+void sil_batch_ctrl(uint32_t n, const PIL_SIGNAL_T *stroke, const PIL_SIGNAL_T *body_velocity,
+                    const PIL_SIGNAL_T *i_meas, PIL_SIGNAL_T *u)
+{
+    PIL_CTRL_T s;
+    uint32_t k;
+    PIL_CTRL_INIT(&s);
+    for (k = 0u; k < n; ++k) {
+        u[k] = PIL_CTRL_STEP(&s, stroke[k], body_velocity[k], i_meas[k]);
+    }
+}
+#endif
