@@ -277,7 +277,7 @@ def test_render_is_deterministic_integer_only_and_documented(precision):
     assert not re.search(r"\b(float|double)\b", core)
     assert not re.search(r"\d\.\d|\d[eE][+-]?\d|0x1p", core)          # no floating literal
     hdr = a[f"{prefix}.h"].decode()
-    assert hdr.count("Scaling and overflow behaviour") == 2
+    assert hdr.count("Scaling and overflow behaviour") == 3          # upper, current, ctrl
     for s in plan(precision).signals.values():
         assert re.search(rf"\*\s+{re.escape(s.name)}\s+.*{re.escape(s.qformat)}", hdr), s.name
     assert "double" in a[f"{prefix}_si.c"].decode()                     # conversions live apart
