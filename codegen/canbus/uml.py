@@ -159,6 +159,7 @@ class UmlResult:
     output: str              # the scenario's stdout + stderr
     elapsed_s: float
     timed_out: bool
+    pgid: int                # process group UML ran in (gone when run() returns)
 
 
 def _init_script(env_file: Path, command: str, out_file: Path, rc_file: Path, buses: dict[str, int]) -> str:
@@ -235,7 +236,8 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
     except (OSError, ValueError):
         rc = -1
     shutil.rmtree(work, ignore_errors=True)
-    return UmlResult(returncode=rc, console=text, output=output, elapsed_s=elapsed, timed_out=timed_out)
+    return UmlResult(returncode=rc, console=text, output=output, elapsed_s=elapsed, timed_out=timed_out,
+                     pgid=proc.pid)
 
 
 def _mem_dir(work: Path, mem: str) -> str:
@@ -250,7 +252,25 @@ def _mem_dir(work: Path, mem: str) -> str:
     return str(work)
 
 
+def live_group_members(pgid: int) -> list[int]:
+    """PIDs of the processes of group ``pgid`` that are not zombies (from /proc)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        fields = stat[stat.rfind(")") + 2:].split()
+        if len(fields) > 2 and int(fields[2]) == pgid and fields[0] != "Z":
+            pids.append(int(entry))
+    return pids
+
+
 def _kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL UML's own process group (and only it), then wait until no member is alive."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
@@ -259,3 +279,6 @@ def _kill_group(proc: subprocess.Popen) -> None:
         proc.wait(timeout=5)
     except subprocess.TimeoutExpired:
         pass
+    deadline = time.monotonic() + 5.0
+    while live_group_members(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
