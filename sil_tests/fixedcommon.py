@@ -1,16 +1,20 @@
 """Shared, memoised fixed-point plans, emissions, host libraries and Cortex-M images of the
 fixed-point SIL and QEMU tests (imported by those modules as ``fixedcommon``).
 
-Images and libraries are built once per session into a content-addressed cache directory
-(``codegen.targets.build.cache_dir``), so repeated sessions only re-link what changed.
+Images and libraries are built once per test process (lru_cache) into a private temporary folder
+per process (parallel-safe under pytest-xdist), removed at exit.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import functools
 import hashlib
+import shutil
 import subprocess
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +24,15 @@ from codegen import params as P
 from codegen.targets import build, pil
 
 PRECISIONS = ("fixed16", "fixed32")
+_WORK = Path(tempfile.mkdtemp(prefix="regen-fixed-tests-"))
+atexit.register(shutil.rmtree, _WORK, True)
+
+
+def workdir(name: str) -> Path:
+    """A build folder private to this test process."""
+    d = _WORK / name
+    d.mkdir(parents=True, exist_ok=True)
+    return d
 
 
 def require_tools(*tools: str) -> None:
@@ -168,7 +181,7 @@ def host_lib(precision: str, tighten: str = "none", cc: str = "gcc", flags: tupl
              scheme: str = "S1") -> FixedLib:
     require_tools(cc)
     f, srcs = _sil_sources(precision, tighten, scheme)
-    d = build.cache_dir("sil-" + _key(f, cc, flags))
+    d = workdir("sil-" + _key(f, cc, flags))
     so = build.host_compile(f, srcs, d, shared="libfx.so", cc=cc, flags=flags)
     return FixedLib(so, plan(precision, tighten, scheme).word)
 
@@ -183,7 +196,7 @@ def ubsan_exe(precision: str, tighten: str, cc: str, inputs: dict):
               "pil_data.h": pil.pil_data_h(inputs, f"int{p.word}_t", bits=p.word)})
     flags = ("-DPIL_HOST", "-fsanitize=undefined,integer-divide-by-zero,shift,signed-integer-overflow",
              "-fno-sanitize-recover=all", "-g")
-    d = build.cache_dir("ubsan-" + _key(f, cc, flags))
+    d = workdir("ubsan-" + _key(f, cc, flags))
     return build.host_compile(f, [f"{prefix}.c", "pil.c"], d, exe="pil_ubsan", cc=cc, flags=flags)
 
 
@@ -214,7 +227,7 @@ def float_pil_files() -> tuple[dict, list[str]]:
 def host_pil_output(kind: str) -> str:
     """stdout of the host build of the PIL program (kind: fixed16, fixed32 or float)."""
     f, srcs = (fixed_pil_files(kind)[:2] if kind != "float" else float_pil_files())
-    d = build.cache_dir("pilhost-" + _key(f))
+    d = workdir("pilhost-" + _key(f))
     exe = build.host_compile(f, srcs, d, exe="pil_host", flags=("-DPIL_HOST", "-lm"))
     p = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -225,5 +238,5 @@ def host_pil_output(kind: str) -> str:
 def image(kind: str, target: str, defines: tuple = ()):
     require_tools("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm", "arm-none-eabi-objdump")
     f, srcs = (fixed_pil_files(kind)[:2] if kind != "float" else float_pil_files())
-    d = build.cache_dir(f"pil-{target}-" + _key(f, defines))
+    d = workdir(f"pil-{target}-" + _key(f, defines))
     return build.cross_build(target, f, srcs, d, defines=defines)

@@ -40,7 +40,7 @@ def test_target_output_identical_to_host(kind, target):
 def test_guest_exit_status_reaches_the_host():
     """A guest that returns 3 from main makes QEMU exit with 3 (semihosting SYS_EXIT_EXTENDED)."""
     fc.require_tools("arm-none-eabi-gcc", "qemu-system-arm")
-    d = build.cache_dir("exit3")
+    d = fc.workdir("exit3")
     img = build.cross_build("cortex-m0", {"main.c": "int main(void);\nint main(void) { return 3; }\n"},
                             ["main.c"], d)
     assert build.run_qemu("cortex-m0", img.elf, timeout=30)[0] == 3
@@ -55,7 +55,7 @@ def test_m0_fixed_links_no_soft_float(precision):
         bad = sorted(s for s in syms if soft.search(s))
         assert not bad, f"soft-float helpers in the {precision} M0 build: {bad}"
     # sanity of the check itself: the optional SI-conversion file does need them on the M0
-    d = build.cache_dir(f"si-{precision}")
+    d = fc.workdir(f"si-{precision}")
     f = fc.files(precision)
     si = build.cross_build("cortex-m0", f, [f"{fp.prefix_for(precision)}_si.c"], d, link=False)
     assert any(soft.search(s) for s in build.undefined_symbols(si.objects[f"{fp.prefix_for(precision)}_si.c"]))
@@ -66,7 +66,7 @@ def _state_bytes(precision: str, target: str) -> int:
     prefix = fp.prefix_for(precision)
     src = (f'#include "{prefix}.h"\n'
            f"const char state_probe[sizeof({prefix}_upper_instance) + sizeof({prefix}_current_instance)] = {{0}};\n")
-    d = build.cache_dir(f"probe-{precision}-{target}")
+    d = fc.workdir(f"probe-{precision}-{target}")
     f = dict(fc.files(precision))
     f["probe.c"] = src
     img = build.cross_build(target, f, ["probe.c"], d, link=False)
