@@ -484,6 +484,32 @@ def quantized_current_gains(plan: FixedPlan) -> tuple[float, float, float, float
     return -u.get("i_meas", 0.0), -u.get("sigma_n", 0.0), inc.get("e", 0.0), inc.get("du", 0.0)
 
 
+def i_ref_error_bound(dd, plan: FixedPlan) -> float:
+    """Guaranteed bound (A) on |i_ref(integer C) - i_ref(float controller)| for every input
+    sequence within the plausibility ranges, fed as SI values and quantized to the input formats.
+
+    Error system (state e = x_q - x in real units): e+ = Aq e + (Aq - A) x + (Bq - B) y + Bq d + r,
+    out error = Cq e + (Cq - C) x + (Dq - D) y + Dq d + r_o, with |d_j| <= half an LSB of input j,
+    |r_i| <= half an LSB of state i (rounding of each state row) and |r_o| <= half an LSB of i_ref;
+    the bound is the l1 gain of that system times those amplitudes (the i_max clamp is
+    1-Lipschitz, so it holds after the clamp too). Assumes no state saturates (true for the l1
+    ranges). Covers the upper controller; the current loop is compared in closed loop.
+    """
+    A, B, C, D = _upper_matrices(dd)
+    Aq, Bq, Cq, Dq = quantized_upper(plan)
+    n = plan.nk
+    Z = np.zeros
+    Aa = np.block([[A, Z((n, n))], [Aq - A, Aq]])
+    Ba = np.block([[B, Z((n, 2)), Z((n, n)), Z((n, 1))], [Bq - B, Bq, np.eye(n), Z((n, 1))]])
+    Ca = np.hstack([Cq - C, Cq])
+    Da = np.hstack([Dq - D, Dq, Z((1, n)), np.ones((1, 1))])
+    half = lambda s: 0.5 * plan.signals[s].resolution  # noqa: E731
+    amp = np.array([plan.ranges.stroke, plan.ranges.body_velocity, half("stroke"), half("body_velocity")]
+                   + [half(f"x{i}") for i in range(n)] + [half("i_ref")])
+    _, Go = l1_gains(Aa, Ba, Ca, Da)
+    return float(Go[0] @ amp)
+
+
 def check_quantized(dd, plan: FixedPlan) -> dict:
     """Poles, stability margin and H-infinity norm of the quantized vs the float design.
 
@@ -517,6 +543,11 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
         out[f"current_loop_max_abs_pole_{tag}"] = float(np.max(np.abs(np.linalg.eigvals(Acl))))
     out["stable"] = bool(out["closed_loop_max_abs_pole_quantized"] < 1
                          and out["current_loop_max_abs_pole_quantized"] < 1)
+    if np.max(np.abs(np.linalg.eigvals(mats["quantized"][0]))) < 1:
+        out["i_ref_error_bound_A"] = i_ref_error_bound(dd, plan)
+        out["i_ref_error_bound_note"] = ("guaranteed |i_ref(C) - i_ref(float)| for every input "
+                                         "sequence within the plausibility ranges (l1 gain of the "
+                                         "quantization-error system)")
     return out
 
 

@@ -281,3 +281,29 @@ def test_render_is_deterministic_integer_only_and_documented(precision):
     for s in plan(precision).signals.values():
         assert re.search(rf"\*\s+{re.escape(s.name)}\s+.*{re.escape(s.qformat)}", hdr), s.name
     assert "double" in a[f"{prefix}_si.c"].decode()                     # conversions live apart
+
+
+@pytest.mark.parametrize("precision", fp.PRECISIONS)
+def test_i_ref_error_bound_holds(precision):
+    """The reported guaranteed |i_ref(integer) - i_ref(float)| bound is respected by the bit-true
+    model on random in-range inputs and on extreme alternating ones."""
+    p = plan(precision)
+    bound = p.checks["i_ref_error_bound_A"]
+    A, B, C, D = fp._upper_matrices(dd())
+    i_max = dd().current_loop.i_max
+    rng = np.random.default_rng(5)
+    R = np.array([p.ranges.stroke, p.ranges.body_velocity])
+    seqs = [rng.uniform(-1, 1, (4000, 2)) * R,
+            np.sign(rng.standard_normal((4000, 2))) * R * 0.999,
+            np.column_stack([0.05 * np.sin(np.arange(4000) * 0.02), 0.5 * np.cos(np.arange(4000) * 0.031)])]
+    worst = 0.0
+    for ys in seqs:
+        m = fp.FixedUpper(p)
+        x = np.zeros(p.nk)
+        for y in ys:
+            i_f = min(max(float(C[0] @ x + D[0] @ y), -i_max), i_max)
+            x = A @ x + B @ y
+            worst = max(worst, abs(m.step(y) - i_f))
+            assert m.status & fp.STATUS_OVERFLOW == 0
+    assert worst <= bound
+    assert worst > 0
