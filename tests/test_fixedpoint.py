@@ -4,7 +4,6 @@ frequency sweep) and the refusal of an unstable word length."""
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import re
