@@ -83,7 +83,6 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
         s->faults |= s->status;
         return 0.0f;
     }
-    s->status = 0u;
 
     u = CD[0] * x0 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
     s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
@@ -92,13 +91,15 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
     s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
 
     i_ref = u / PHI;
+    s->status = 0u;
     if (i_ref > I_MAX) {
         i_ref = I_MAX;
         s->status = REGEN_S1_STATUS_SATURATED;
+        s->faults |= REGEN_S1_STATUS_SATURATED;
     } else if (i_ref < -I_MAX) {
         i_ref = -I_MAX;
         s->status = REGEN_S1_STATUS_SATURATED;
+        s->faults |= REGEN_S1_STATUS_SATURATED;
     }
-    s->faults |= s->status;
     return i_ref;
 }
