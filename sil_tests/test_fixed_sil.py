@@ -166,11 +166,12 @@ def test_split_multiply_matches_long_multiply():
     assert np.array_equal(a, b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", fc.PRECISIONS)
 def test_closed_loop_metrics_of_the_c(precision):
     """The C (through ctypes) in the closed loop: fixed32 within 1 % of float, fixed16 within the
-    bound the tool reports, on the bump and 20 s of class-C road (another stretch than the 5 s the
-    tool measured its bound on)."""
+    bound the tool reports, on the bump and the configured class-C road (60 s at 30 km/h, another
+    seed and a longer stretch than the 5 s the tool measured its bound on)."""
     prm = P.load(None)
     dd = fc.dd()
     p = fc.plan(precision)
@@ -178,7 +179,7 @@ def test_closed_loop_metrics_of_the_c(precision):
     bound = 0.01 if precision == "fixed32" else reported["bound_rel"]
     lib = fc.host_lib(precision)
     worst = 0.0
-    for rd in (R.bump(prm), R.iso8608("C", 30.0, 20.0, seed=7)):
+    for rd in (R.bump(prm), R.iso8608(prm.road.iso_class, prm.road.speed_kmh, prm.road.duration, seed=7)):
         up, lo = fp._float_controllers(dd)
         mf = metrics(simulate(prm, rd, up, lo), prm)
         mc = metrics(simulate(prm, rd, fc.CUpper(lib, p), fc.CCurrent(lib, p)), prm)
