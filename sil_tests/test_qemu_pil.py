@@ -98,3 +98,20 @@ def test_missing_tool_message_says_what_to_install(monkeypatch):
     msg = str(ei.value)
     assert "apt-get install" in msg and "qemu-system-arm" in msg and "gcc-arm-none-eabi" in msg
     assert "\n" not in msg
+
+
+@pytest.mark.parametrize("target", ["cortex-m0", "cortex-m4f"])
+def test_instruction_count_is_exact(target):
+    """The QEMU count used by the bench: a hand-written loop of exactly two instructions per
+    iteration (subs, bne) costs exactly 2 x 1000 more instructions for 1000 more iterations."""
+    fc.require_tools("arm-none-eabi-gcc", "qemu-system-arm")
+    src = ("#include <stdint.h>\nint main(void);\nstatic volatile uint32_t iterations = N_ITER;\n"
+           "int main(void)\n{\n    uint32_t n = iterations;\n"
+           "    __asm__ volatile(\".syntax unified\\n1:\\tsubs %0, %0, #1\\n\\tbne 1b\" : \"+l\"(n) : : \"cc\");\n"
+           "    return (int)n;\n}\n")
+    counts = {}
+    for n in (1000, 2000):
+        img = build.cross_build(target, {"loop.c": src}, ["loop.c"], fc.workdir(f"icount-{target}-{n}"),
+                                defines=(f"N_ITER={n}u",))
+        counts[n] = build.count_instructions(target, img.elf, timeout=60)
+    assert counts[2000] - counts[1000] == 2000

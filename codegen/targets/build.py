@@ -34,10 +34,17 @@ class ToolMissing(UserError):
     """A compiler or emulator the build needs is not installed."""
 
 
+HOST_HINT = {"gcc": "apt-get install gcc", "clang": "apt-get install clang",
+             "valgrind": "apt-get install valgrind"}
+
+
 def require(tool: str) -> str:
+    """Path of a tool, or ToolMissing naming what to install."""
     path = shutil.which(tool)
     if path is None:
-        raise ToolMissing(f"{tool} not found: {INSTALL_HINT}")
+        hint = HOST_HINT.get(tool, INSTALL_HINT)
+        raise ToolMissing(f"{tool} not found: {hint} (bash scripts/setup.sh installs everything)"
+                          if tool in HOST_HINT else f"{tool} not found: {hint}")
     return path
 
 
