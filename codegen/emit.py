@@ -14,6 +14,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``<prefix>_current.h/.c`` current loop: ``<prefix>_current_init/_reset/_step``;
 ``<prefix>_ctrl.h/.c``  two-layer composition at the current-loop rate: ``<prefix>_ctrl_*``;
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
+``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
@@ -168,7 +169,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
     env.filters["lit"] = ctx["lit"]
     p = ctx["prefix"]
     files = {}
-    for tpl, name in (("types.h.j2", f"{p}_types.h"), ("upper.h.j2", f"{p}_upper.h"),
+    for tpl, name in (("README.md.j2", "README.md"), ("types.h.j2", f"{p}_types.h"), ("upper.h.j2", f"{p}_upper.h"),
                       ("upper.c.j2", f"{p}_upper.c"), ("current.h.j2", f"{p}_current.h"),
                       ("current.c.j2", f"{p}_current.c"), ("ctrl.h.j2", f"{p}_ctrl.h"),
                       ("ctrl.c.j2", f"{p}_ctrl.c")):

@@ -60,3 +60,19 @@ def test_makefile_and_cmake_build_static_library(tmp_path):
     p = subprocess.run([cmake, "--build", str(b)], capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
     assert (b / "libregen_s2.a").is_file()
+
+
+def test_readme_example_compiles_and_links(tmp_path):
+    """The integration snippet of the emitted README.md is valid C against the emitted library."""
+    import re
+    em = emission("S1", "float")
+    for name, data in em.files.items():
+        (tmp_path / name).write_bytes(data)
+    snippet = re.search(r"```c\n(.*?)```", em.files["README.md"].decode(), re.S).group(1)
+    (tmp_path / "example.c").write_text(snippet + "\nint main(void)\n{\n    control_init();\n"
+                                        "    return control_isr(0.0f, 0.0f, 0.0f) == 0.0f ? 0 : 1;\n}\n")
+    srcs = sorted(n for n in em.files if n.endswith(".c")) + ["example.c"]
+    p = subprocess.run(["gcc", *sil.STRICT_FLAGS, "-O2", "-o", "example", *srcs], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode == 0 and not p.stderr.strip(), p.stderr
+    assert subprocess.run([str(tmp_path / "example")]).returncode == 0
