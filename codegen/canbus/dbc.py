@@ -36,7 +36,19 @@ from pathlib import Path
 from ..errors import ConfigError
 from ..params import Params
 
-TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "templates" / "can"
+
+
+def template_dir() -> Path:
+    """``templates/can``: from the installed package ``codegen.templates`` or the source tree."""
+    import importlib
+    try:
+        mod = importlib.import_module("codegen.templates")
+        for p in getattr(mod, "__path__", []):
+            if (Path(p) / "can" / "susp_can.c.j2").is_file():
+                return Path(p) / "can"
+    except ModuleNotFoundError:
+        pass
+    return Path(__file__).resolve().parents[2] / "templates" / "can"
 
 MODES = {"ACTIVE": 0, "REGEN_ONLY": 1, "SAFE": 2}        # value 3 is invalid on the bus
 BITRATES = (500_000, 1_000_000)
@@ -217,7 +229,7 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
 
 def _env():
     import jinja2
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
                               undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
                               trim_blocks=True, lstrip_blocks=True)
 
