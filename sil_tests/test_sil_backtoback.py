@@ -122,3 +122,18 @@ def test_float_current_loop_within_derived_bound_and_composition_exact(scheme):
     comp = np.array([tl.step(v[:2], v[2]) for v in V])
     out2, _ = L.two_layer().run(V)
     assert np.array_equal(out2, comp)
+
+
+@pytest.mark.parametrize("opts", [dict(realization="schur"), dict(realization="direct"),
+                                  dict(method="zoh"), dict(method="tustin", prewarp_hz=11.0, delay=True)])
+def test_double_variants_equal_reference(opts):
+    """Other realizations and discretizations render to C that equals their Python reference."""
+    from codegen import sil
+
+    em = emission("S2", "double", **opts)
+    dd = em.discrete
+    up = sil.load(em, "clang").upper()
+    Y = upper_inputs("S2", "bump")
+    ref, _, _ = run_reference_upper(dd, Y)
+    out, _ = up.run(Y)
+    assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref)), opts
