@@ -7,7 +7,7 @@ import argparse
 from . import add_config_argument
 
 
-def _rate(text: str) -> float:
+def hz(text: str) -> float:
     return float(text)  # validated (finite, > 0, rule of twice the fastest pole) in codegen.emit
 
 
@@ -16,11 +16,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheme", required=True, help="S1, S2 or S3")
     p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
     p.add_argument("--method", help="tustin | zoh (default: sampling.method)")
-    p.add_argument("--prewarp", type=_rate, metavar="HZ", help="tustin prewarp frequency (Hz)")
+    p.add_argument("--prewarp", type=hz, metavar="HZ", help="tustin prewarp frequency (Hz)")
     p.add_argument("--delay", action="store_true", default=None,
                    help="one sample of computation delay in the upper controller")
-    p.add_argument("--rate-upper", type=_rate, metavar="HZ", help="upper controller rate (Hz)")
-    p.add_argument("--rate-lower", type=_rate, metavar="HZ", help="current loop rate (Hz)")
+    p.add_argument("--rate-upper", type=hz, metavar="HZ", help="upper controller rate (Hz)")
+    p.add_argument("--rate-lower", type=hz, metavar="HZ", help="current loop rate (Hz)")
     p.add_argument("--precision", default="float", help="float | double | fixed16 | fixed32")
     p.add_argument("--target", default="host", help="host | cortex-m4f | cortex-m0")
     p.add_argument("--realization", default="modal", help="modal (default) | schur | direct")
