@@ -305,6 +305,8 @@ def _row(dst: str, coefs: Sequence[float], srcs: Sequence[str], signals: dict, w
             break
         F -= 1
     terms = tuple((i, s, float(c)) for i, s, c in zip(ints, srcs, coefs) if i != 0)
+    if not terms:
+        raise VerificationError(f"row {dst}: every coefficient rounds to zero at word length {word}")
     return Row(dst=dst, terms=terms, acc_frac=F, shift=shift), df
 
 
