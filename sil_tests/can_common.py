@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import cantools
-import numpy as np
 
 
 def crc8_p01_by_division(data_id: int, payload_wo_crc: bytes) -> int:

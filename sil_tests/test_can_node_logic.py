@@ -7,7 +7,6 @@ import shutil
 import subprocess
 
 import cantools
-import numpy as np
 import pytest
 
 from codegen import emit

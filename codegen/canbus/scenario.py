@@ -76,7 +76,6 @@ def prepare(params, scheme: str, road, workdir: str | Path, *, emission=None, su
             sanitize: bool = False, **net_options) -> Bench:
     """Build the nodes for ``scheme`` and write the plant data for ``road`` into ``workdir``."""
     from .. import emit
-    from ..simulate import _plant_matrices
     from . import dbc
     from .nodes import build_nodes
 

@@ -28,7 +28,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import tempfile
-    from pathlib import Path
 
     import cantools
 
