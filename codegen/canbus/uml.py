@@ -175,8 +175,9 @@ def _init_script(env_file: Path, command: str, out_file: Path, rc_file: Path, bu
         lines.append(f"{insmod} {shlex.quote(str(mods / ko))} 2>/dev/null")
     for name, mtu in buses.items():
         lines.append(f"ip link add dev {name} type vcan && ip link set {name} mtu {mtu} && ip link set up {name}")
-    lines += ["sysctl -q -w net.core.rmem_default=4194304 net.core.rmem_max=16777216 "
-              "net.core.wmem_default=1048576 >/dev/null 2>&1",
+    lines += ["echo 4194304 > /proc/sys/net/core/rmem_default",
+              "echo 16777216 > /proc/sys/net/core/rmem_max",
+              "echo 1048576 > /proc/sys/net/core/wmem_default",
               f"( {command} ) > {shlex.quote(str(out_file))} 2>&1",
               f"echo $? > {shlex.quote(str(rc_file))}",
               "sync",
