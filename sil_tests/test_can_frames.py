@@ -117,17 +117,27 @@ def test_cantools_encoded_frames_unpack_in_c(lib):
     assert L.susp_can_susp_sensor_unpack(ctypes.byref(Sensor()), bytes(5), 5) == -1
 
 
+@pytest.fixture(scope="module")
+def emission():
+    from codegen import emit
+    return emit.build(P, "S1")
+
+
 @pytest.mark.parametrize("cc", ["gcc", "clang", "arm-none-eabi-gcc"])
-def test_frame_c_builds_warning_free_on_host_and_cortex_m(tmp_path, cc):
+def test_frame_and_node_logic_c_build_warning_free_on_host_and_cortex_m(tmp_path, cc, emission):
+    from codegen.canbus.nodes import node_sources
     if shutil.which(cc) is None:
         pytest.fail(f"{cc} not installed: scripts/setup.sh installs gcc, clang, gcc-arm-none-eabi", pytrace=False)
     net = dbc.network(P)
-    for name, data in frames.frame_sources(net).items():
+    for name, data in node_sources(net, emission).items():
         (tmp_path / name).write_bytes(data)
     extra = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"] if cc.startswith("arm") else []
-    r = subprocess.run([cc, *frames.CFLAGS_STRICT, *extra, "-O2", "-c", "-o", str(tmp_path / "x.o"),
-                        str(tmp_path / "susp_can.c")], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    portable = ["susp_can.c", "susp_nodes.c"]               # no OS: these go onto the ECUs
+    linux = [] if cc.startswith("arm") else ["can_socket.c", "susp_ecu_main.c", "susp_drive_main.c"]
+    for src in portable + linux:
+        r = subprocess.run([cc, *frames.CFLAGS_STRICT, *extra, "-O2", "-I", str(tmp_path), "-c", "-o",
+                            str(tmp_path / (src + ".o")), str(tmp_path / src)], capture_output=True, text=True)
+        assert r.returncode == 0, (src, r.stderr)
 
 
 def test_generation_is_deterministic_and_follows_the_limits():
