@@ -236,6 +236,15 @@ def _stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
         return -9
 
 
+def _receivers(iface: str) -> int:
+    """Raw-socket receivers of ``iface`` without filters (/proc/net/can/rcvlist_all)."""
+    try:
+        text = Path("/proc/net/can/rcvlist_all").read_text()
+    except OSError:
+        return 0
+    return sum(1 for line in text.splitlines() if line.split()[:1] == [iface])
+
+
 def _run_one(spec: dict, r: dict) -> None:
     import cantools
 
@@ -254,9 +263,16 @@ def _run_one(spec: dict, r: dict) -> None:
     procs = []
     dump = None
     if sc["candump"]:
+        before = _receivers(buses["vehicle"])
         dump = subprocess.Popen(["candump", "-L", "-r", "4194304", buses["vehicle"]],
                                 stdout=open(d / "candump.log", "w"), stderr=subprocess.DEVNULL)
-        time.sleep(0.3)   # candump gives no readiness signal
+        # candump prints no readiness signal: wait until its socket shows in the kernel's
+        # receive list, so the log starts with the first frame of the scenario
+        deadline = time.monotonic() + 10.0
+        while _receivers(buses["vehicle"]) <= before:
+            if time.monotonic() > deadline or dump.poll() is not None:
+                raise RuntimeError("candump did not start")
+            time.sleep(0.01)
     rt_flag = ["--realtime"] if sc["realtime"] else []
     ecu_argv = [spec["ecu"], "--bus", buses["vehicle"], "--report", str(d / "ecu.json"), *rt_flag]
     if sc["regen"]:
