@@ -105,6 +105,25 @@ def _dot(terms: list[tuple[str, float]]) -> str:
     return " + ".join(parts) if parts else "ZERO"
 
 
+def _real_pole_pairs(Ad: np.ndarray) -> dict[int, int]:
+    """{row: partner} for consecutive decoupled 1x1 blocks (real poles) of A, paired like a 2x2 block.
+
+    In float on the host the upper step of such a pair also multiplies the zero coupling
+    AD[i][partner] (exact: it adds +/-0): every row then has the shape of a 2x2 block row and gcc
+    vectorizes the four rows in one SSE register (SLP) instead of mixing scalar and vector code
+    (S3: 63 -> 50 instructions per step, bench/codegen.py). Not done where it does not pay: double
+    (two lanes; S3 58 -> 63) and the scalar Cortex-M FPUs skip the zeros.
+    """
+    n = Ad.shape[0]
+    alone = [i for i in range(n)
+             if not np.any(np.delete(Ad[i], i)) and not np.any(np.delete(Ad[:, i], i))]
+    pairs: dict[int, int] = {}
+    for i in alone:
+        if i not in pairs and i + 1 in alone:
+            pairs[i], pairs[i + 1] = i + 1, i
+    return pairs
+
+
 def _round(x: float, digits: int = 10) -> float:
     return float(f"{float(x):.{digits - 1}e}") + 0.0
 
@@ -121,11 +140,13 @@ def float_context(dd, precision: str, target: str) -> dict:
     out_terms = [(f"CD[{j}]", f"x{j}", Cd[0, j]) for j in range(nk)]
     out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
     state_exprs = []
+    partner = _real_pole_pairs(Ad) if (target, precision) == ("host", "float") else {}
     for i in range(nk):
         # input terms first: every row then starts with the same pattern, which lets compilers
         # vectorize the rows (SLP) whatever the block structure of A
         terms = [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
-        terms += [(f"AD[{i}][{j}]", f"x{j}", Ad[i, j]) for j in range(nk)]
+        # (a non-zero marker keeps the zero coupling term of a paired real pole)
+        terms += [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
         state_exprs.append(_dot(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification
@@ -151,6 +172,7 @@ def float_context(dd, precision: str, target: str) -> dict:
         "lit": lit, "lit_plain": lambda x: f"{x:g}", "nk": nk, "realization": dd.realization_name,
         "Ad": Ad.tolist(), "Bd": Bd.tolist(), "Cd": Cd[0].tolist(), "Dd": Dd[0].tolist(),
         "out_expr": _dot(out_terms).replace("ZERO", zero), "state_exprs": state_exprs,
+        "paired_real_poles": sorted((i, j) for i, j in partner.items() if i < j),
         "uses": {"AD": bool(np.any(Ad)), "BD": bool(np.any(Bd)), "CD": bool(np.any(Cd)),
                  "DD": bool(np.any(Dd))},
         "phi": dd.phi, "i_max": dd.i_max, "stroke_range": dd.ranges.stroke,

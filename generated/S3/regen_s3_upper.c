@@ -28,7 +28,10 @@
  * xi[k+1] = AD xi[k] + BD y[k],  u[k] = CD xi[k] + DD y[k]   (modal realization)
  * y = [stroke (m), body velocity (m/s)], u = actuator force (N); i_ref = u / PHI, limited to
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
- * realization are not computed.
+ * realization are not computed, except the zero couplings between the real-pole
+ * states x0 and x1: multiplied like a 2x2 block, they give
+ * every row the same shape, so the compiler computes the rows in one SIMD register (fewer
+ * instructions; the added products are exactly zero).
  */
 static const regen_s3_real AD[4][4] = {
     { 0.406676471f, 0.0f, 0.0f, 0.0f },
@@ -85,8 +88,8 @@ regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stro
     }
 
     u = CD[0] * x0 + CD[1] * x1 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
-    s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0;
-    s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][1] * x1;
+    s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
+    s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][0] * x0 + AD[1][1] * x1;
     s->xi[2] = BD[2][0] * stroke + BD[2][1] * body_velocity + AD[2][2] * x2 + AD[2][3] * x3;
     s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
 
