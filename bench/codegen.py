@@ -7,10 +7,12 @@
    in the same run). It is printed next to the multiply-accumulate (MAC) count of the step (the
    non-zero coefficients it multiplies): target <= 3 instructions per MAC for the float upper step.
    Counts are exact and repeatable (callgrind counts instructions, not time).
-2. Closed-loop SIL speed: 60 s of class-C road through codegen.simulate with the generated C
-   (ctypes) as controllers and the Python plant, in simulated seconds per wall second; baselines of
-   the same run: the Python reference controllers in the same Python loop, and the C kernel of
-   codegen.simulate. Target >= 20x real time.
+2. Closed-loop SIL speed: 60 s of class-C road through codegen.simulate with the generated C as
+   controllers and the exactly discretized plant, in simulated seconds per wall second (the whole
+   ``simulate`` call: road, loop, energy quadrature): the C engine calling the generated step
+   functions through their addresses (the SIL path), and, measured in the same run, the generic
+   Python loop calling them through ctypes (baseline), the Python reference controllers in that
+   loop, and the C engine with the reference controllers. Target >= 20x real time.
 
 Usage: ``python bench/codegen.py [--schemes S1,S2,S3] [--sil-seconds 60]``.
 """
@@ -20,9 +22,10 @@ from __future__ import annotations
 import os
 import sys
 
-# this file is named like the package: run as a script, its folder must not shadow `codegen`
+# this file is named like the package: run as a script, its folder must not shadow `codegen`; the
+# repository root goes first instead (so the bench measures this checkout, not another install)
 if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
-    sys.path.pop(0)
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 import argparse  # noqa: E402
 import re  # noqa: E402
@@ -133,26 +136,35 @@ def sil_speed(scheme: str, seconds: float) -> None:
     prm = P.load(None)
     road = R.iso8608("C", 30.0, seconds, 0)
     print(f"\nclosed-loop speed, {scheme}, {seconds:g} s class-C road (lower loop 10 kHz), simulated s / wall s")
-    rows = []
+    def speed(up, lo, engine, repeat=1):
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            res = simulate(prm, road, up, lo, engine=engine)
+            best = min(best, time.perf_counter() - t0)
+        return seconds / best, res.engine
+
+    rows, sil_rows, base = [], [], None
+    simulate(prm, R.iso8608("C", 30.0, 0.1, 0), None, DiscreteLower(build(prm, scheme).discrete.current_loop))
     for prec in ("float", "double"):
-        em = build(prm, scheme, precision=prec)
-        L = sil.load(em, "gcc")
-        t0 = time.perf_counter()
-        simulate(prm, road, L.upper(), L.lower(), engine="python")
-        rows.append((f"SIL generated C ({prec}), Python plant", seconds / (time.perf_counter() - t0)))
+        L = sil.load(build(prm, scheme, precision=prec), "gcc")
+        fast, used = speed(L.upper(), L.lower(), "auto", repeat=3)
+        assert used == "c", used
+        slow, _ = speed(L.upper(), L.lower(), "python")
+        base = slow if base is None else base
+        sil_rows.append(fast)
+        rows.append((f"SIL generated C ({prec}), C engine calls it directly", fast))
+        rows.append((f"baseline: SIL generated C ({prec}), generic Python loop", slow))
     dd = build(prm, scheme, precision="double").discrete
     mk = lambda: (DiscreteUpper(DiscreteStateSpace(dd.Ad, dd.Bd, dd.Cd, dd.Dd, dd.ts_upper), prm),  # noqa: E731
                   DiscreteLower(dd.current_loop))
-    t0 = time.perf_counter()
-    simulate(prm, road, *mk(), engine="python")
-    base = seconds / (time.perf_counter() - t0)
-    rows.append(("baseline: Python reference controllers, same loop", base))
-    t0 = time.perf_counter()
-    simulate(prm, road, *mk(), engine="c")
-    rows.append(("C kernel of codegen.simulate (reference controllers)", seconds / (time.perf_counter() - t0)))
-    for name, speed in rows:
-        print(f"  {name:56} {speed:8.1f}x real time   ratio vs baseline {speed / base:6.2f}")
-    print("  target: SIL >= 20x real time")
+    rows.append(("Python reference controllers, generic Python loop", speed(*mk(), "python")[0]))
+    rows.append(("C engine of codegen.simulate, reference controllers", speed(*mk(), "c", repeat=3)[0]))
+    for name, sp in rows:
+        print(f"  {name:56} {sp:8.1f}x real time   ratio vs baseline {sp / base:6.2f}")
+    worst = min(sil_rows)
+    print(f"  slowest SIL closed loop: {worst:.1f}x real time (target >= 20x: {'ok' if worst >= 20 else 'MISS'}); "
+          "baseline = float SIL in the Python loop")
 
 
 def main() -> None:

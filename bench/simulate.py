@@ -4,20 +4,29 @@
 loop at sampling.rate_lower (10 kHz: 600 000 lower steps), per scheme. Measured in the same run:
 
 - ``c``      : the C kernel (engine="c"), road + loop + exact energy quadrature, and with metrics;
-- ``python`` : the generic Python loop (engine="python", what ctypes-wrapped generated controllers
-               run through), on the first ``--python-seconds`` of the same road, as the baseline.
+- ``python`` : the generic Python loop (engine="python", for controller objects the C engine cannot
+               call; the generated C exposes its step functions and runs in the C engine, see
+               bench/codegen.py), on the first ``--python-seconds`` of the same road, as the baseline.
 
 Target: >= 20x real time for the C path. Usage: ``python bench/simulate.py [--python-seconds S]``.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import os
+import sys
 
-from codegen import params as P
-from codegen import road as R
-from codegen.simulate import controllers, metrics, simulate
+# run as a script, this folder (which holds bench/codegen.py) must not shadow the package `codegen`:
+# the repository root goes first (so the bench also measures this checkout, not another install)
+if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+from codegen import params as P  # noqa: E402
+from codegen import road as R  # noqa: E402
+from codegen.simulate import controllers, metrics, simulate  # noqa: E402
 
 
 def _time(fn, repeat: int = 1) -> float:

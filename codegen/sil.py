@@ -9,6 +9,10 @@ batch runners) into a shared library with gcc or clang and the project's strict 
 * :class:`SilLower`: ``ts``, ``reset()``, ``step(i_ref, i_meas) -> U``;
 * :class:`SilTwoLayer`: ``ts`` (lower), ``reset()``, ``step(y, i_meas) -> U``.
 
+:class:`SilUpper` and :class:`SilLower` also expose ``c_step`` (function and instance addresses),
+so :func:`codegen.simulate.simulate` runs them in its C engine, calling the generated step
+functions directly at the instants its Python loop would call ``step``.
+
 Each also has ``status``/``faults`` (the C status bits) and ``run(...)`` (a whole input sequence in
 one C call, for back-to-back tests).
 
@@ -339,6 +343,12 @@ class _Block:
     def reset(self) -> None:
         getattr(self.L.lib, f"{self.L.prefix}_{self.block}_reset")(self._p)
 
+    @property
+    def c_step(self) -> tuple[int, int, str]:
+        """(address of ``<prefix>_<block>_step``, address of this instance, precision): lets the C
+        engine of :func:`codegen.simulate.simulate` call the step itself (same calls as ``step``)."""
+        return ctypes.cast(self._step, ctypes.c_void_p).value, self._p.value, self.L.precision
+
     def run(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step through ``inputs`` (n, nin) in one C call (no reset): (outputs (n,), status (n,))."""
         x = np.ascontiguousarray(inputs, float).reshape(-1, self.nin)
@@ -406,6 +416,7 @@ class SilTwoLayer(_Block):
 
     block = "ctrl"
     nin = 3
+    c_step = None  # three inputs: not the two-argument step the simulator's C engine calls
 
     def __init__(self, L: SilLibrary):
         super().__init__(L)

@@ -11,6 +11,10 @@ upper : attribute ``ts`` (s), ``reset()``, ``step(y) -> i_ref``; ``y`` is an nda
     :class:`ContinuousUpper` (``ts = None``) is the continuous controller itself, integrated exactly
     with the plant; its output is read at every lower sample.
 lower : attribute ``ts`` (s), ``reset()``, ``step(i_ref, i_meas) -> U`` (V, within +/- supply).
+c_step (optional, either block) : ``(function address, instance address, "float" | "double")`` of
+    the C function ``real f(void *instance, real a, real b)`` that ``step`` calls (``a, b`` =
+    stroke, body velocity for the upper block; i_ref, i_meas for the lower). The SIL wrappers of
+    the generated C (:mod:`codegen.sil`) expose it; the C engine then calls the function itself.
 
 Timing (deterministic, identical for every controller object): ``simulate`` calls ``reset()`` on
 both, then at every lower instant t_k = k ts_lower, k = 0, 1, ...: if k is a multiple of
@@ -36,10 +40,12 @@ controller's 1 000-2 000 rad/s poles (NOTES 8) need no small step); the plant st
 exactly too (:mod:`codegen.energy`, Van Loan quadrature).
 
 Engines: the loop over samples runs in a small C kernel compiled once at run time with the system C
-compiler (``engine="c"``; ~1 000x real time) whenever both controllers are the reference classes
-above; any other controller objects (e.g. generated C wrapped by ctypes) run in the Python loop
-(``engine="python"``), which performs the same operations at the same instants. ``engine="auto"``
-picks the kernel when it can.
+compiler (``engine="c"``; ~1 000x real time) whenever each controller is one of the reference
+classes above or exposes ``c_step`` (generated C: the kernel calls the step functions through
+their addresses at the same instants, with the arguments rounded to ``real`` as ctypes rounds
+them, so the controllers see exactly what the Python loop would give them); any other controller
+objects run in the Python loop (``engine="python"``), which performs the same operations at the
+same instants. ``engine="auto"`` picks the kernel when it can.
 """
 
 from __future__ import annotations
@@ -288,18 +294,32 @@ _KERNEL_SRC = r"""
 #include <math.h>
 static double clip(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
+/* A foreign C step function `real step(void *instance, real a, real b)` (the generated controllers);
+ * its arguments are rounded to real exactly as ctypes rounds a Python float, its result widened. */
+typedef void (*any_fn)(void);
+typedef double (*step_d)(void *, double, double);
+typedef float (*step_f)(void *, float, float);
+static double call_step(any_fn fn, void *inst, int is_float, double a, double b)
+{
+    if (is_float) return (double)((step_f)fn)(inst, (float)a, (float)b);
+    return ((step_d)fn)(inst, a, b);
+}
+
 int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
             const double *Phi, const double *Gu, const double *Gw, const double *w,
             int upper, int nk, const double *Ak, const double *Bk, const double *Ck, const double *Dk,
             double *xk, double *iref_hold, double phi, double i_max,
             int lower, double k1, double k2, double ts, double kaw, double umax, int aw,
-            double *sigma, double *s, double *out_x, double *out_u, double *out_iref, double *out_imeas)
+            double *sigma, double *s, double *out_x, double *out_u, double *out_iref, double *out_imeas,
+            any_fn ufn, void *uinst, int ufloat, any_fn lfn, void *linst, int lfloat)
 {
     double snew[64], xnew[64];
     if (np_ > 64 || nk > 64) return -1;
     for (int k = 0; k < n_lower; ++k) {
         double y0 = s[0], y1 = s[1], i_meas = s[4], U;
-        if (upper == 1) {
+        if (upper == 3) {
+            if ((k0 + k) % ratio == 0) *iref_hold = call_step(ufn, uinst, ufloat, y0, y1);
+        } else if (upper == 1) {
             if ((k0 + k) % ratio == 0) {
                 double u = 0.0;
                 for (int j = 0; j < nk; ++j) u += Ck[j] * xk[j];
@@ -321,7 +341,9 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
             *iref_hold = 0.0;
         }
         double i_ref = *iref_hold;
-        if (lower == 2) {
+        if (lower == 3) {
+            U = call_step(lfn, linst, lfloat, i_ref, i_meas);
+        } else if (lower == 2) {
             double u_unsat = -k1 * i_meas - k2 * (*sigma);
             U = clip(u_unsat, -umax, umax);
             int sat = U != u_unsat;
@@ -403,10 +425,10 @@ def _load_kernel():
         _kernel_error = f"cannot build the simulation kernel with {cc}: {detail.strip()[:200]}"
         return None
     D = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-    I, L, F = ctypes.c_int, ctypes.c_long, ctypes.c_double
+    I, L, F, V = ctypes.c_int, ctypes.c_long, ctypes.c_double, ctypes.c_void_p
     lib.sim_run.restype = I
     lib.sim_run.argtypes = [I, I, I, L, I, D, D, D, D, I, I, D, D, D, D, D, D, F, F,
-                            I, F, F, F, F, F, I, D, D, D, D, D, D]
+                            I, F, F, F, F, F, I, D, D, D, D, D, D, V, V, I, V, V, I]
     _kernel = lib
     return lib
 
@@ -469,10 +491,23 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
     return s
 
 
+def _c_step(block):
+    """(function address, instance address, is_float) of a block's C step, or None (module docstring)."""
+    spec = getattr(block, "c_step", None)
+    if spec is None:
+        return None
+    fn, inst, real = spec
+    if not fn or real not in ("float", "double"):
+        return None
+    return int(fn), int(inst or 0), int(real == "float")
+
+
 def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_circuit, phi, i_max,
-            s, hold, out_x, out_u, out_iref, out_imeas, xk, sigma):
+            s, hold, out_x, out_u, out_iref, out_imeas, xk, sigma, ufast=None, lfast=None):
     dummy = np.zeros(4)
-    if upper is None:
+    if ufast is not None:
+        ukind, nk, Ak, Bk, Ck, Dk = 3, 0, dummy, dummy, dummy, dummy
+    elif upper is None:
         ukind, nk, Ak, Bk, Ck, Dk = 0, 0, dummy, dummy, dummy, dummy
     elif isinstance(upper, ContinuousUpper):
         c = upper.ctrl
@@ -481,7 +516,9 @@ def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
         Ck, Dk = np.ascontiguousarray(c.C.reshape(-1), float), np.ascontiguousarray(c.D.reshape(-1), float)
     else:
         ukind, nk, Ak, Bk, Ck, Dk = 1, upper.Ad.shape[0], upper.Ad, upper.Bd, upper.Cd, upper.Dd
-    if isinstance(lower, DiscreteLower):
+    if lfast is not None:
+        lkind, k1, k2, ts, kaw, umax, aw = 3, 0.0, 0.0, 0.0, 0.0, 0.0, 0
+    elif isinstance(lower, DiscreteLower):
         d = lower.design
         aw = {"back-calculation": 1, "clamping": 2}.get(d.anti_windup, 0)
         lkind, k1, k2, ts, kaw, umax = 2, float(d.Kd[0]), float(d.Kd[1]), d.ts, d.kaw_d, d.u_max
@@ -489,7 +526,8 @@ def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
         lkind, k1, k2, ts, kaw, umax, aw = (0 if open_circuit else 1), 0.0, 0.0, 0.0, 0.0, 0.0, 0
     rc = lib.sim_run(n_lower, m_sub, ratio, k0, s.size, Phi, Gu, Gw, w, ukind, nk, Ak, Bk, Ck, Dk,
                      xk, hold, phi, i_max, lkind, k1, k2, ts, kaw, umax, aw, sigma, s,
-                     out_x, out_u, out_iref, out_imeas)
+                     out_x, out_u, out_iref, out_imeas, *(ufast or (None, None, 0)),
+                     *(lfast or (None, None, 0)))
     if rc != 0:
         raise ValueError("simulation kernel: state dimension above 64")
     return s
@@ -542,8 +580,13 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
     Phi, Gu, Gw, F7 = _plant_matrices(params, upper, open_circuit, h)
     phi = params.motor.phi
 
-    reference = ((upper is None or type(upper) in (DiscreteUpper, ContinuousUpper))
-                 and type(lower) in (DiscreteLower, OpenCircuit, ShortCircuit))
+    ufast = lfast = None
+    if upper is not None and type(upper) not in (DiscreteUpper, ContinuousUpper):
+        ufast = _c_step(upper)
+    if not open_circuit and type(lower) not in (DiscreteLower, OpenCircuit, ShortCircuit):
+        lfast = _c_step(lower)
+    reference = ((upper is None or type(upper) in (DiscreteUpper, ContinuousUpper) or ufast is not None)
+                 and (type(lower) in (DiscreteLower, OpenCircuit, ShortCircuit) or lfast is not None))
     lib = None
     if engine in ("auto", "c") and reference:
         lib = _load_kernel()
@@ -553,7 +596,8 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
             warnings.warn(f"simulation runs in the slow Python loop: {_kernel_error}", RuntimeWarning,
                           stacklevel=2)
     elif engine == "c":
-        raise ConfigError("engine", engine, "the C kernel runs only the reference controller classes")
+        raise ConfigError("engine", engine, "the C kernel runs only the reference controller classes "
+                          "and controllers with a c_step (generated C)")
     used = "c" if lib is not None else "python"
 
     if upper is not None:
@@ -577,7 +621,7 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
         wc = np.ascontiguousarray(w[sl])
         if lib is not None:
             s = _c_loop(lib, nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
-                        params.i_max, s, hold, ox, ou, oi, om, xk, sigma)
+                        params.i_max, s, hold, ox, ou, oi, om, xk, sigma, ufast, lfast)
         else:
             s = _python_loop(nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
                              s, hold, ox, ou, oi, om)
