@@ -59,7 +59,7 @@ def sources(kind: str, dd, seq):
         macs = int(sum(np.count_nonzero(np.asarray(m)) for m in (d.Ad, d.Bd, d.Cd, d.Dd)))
         return f, core + ["pil.c"], core, em.prefix, macs
     plan = fp.plan_fixed(dd, kind)
-    prefix = fp.prefix_for(kind)
+    prefix = fp.prefix_for(kind, dd.design.scheme)
     ins = pil.fixed_inputs(plan, seq)
     f = dict(fp.render_fixed(dd, kind, plan=plan, deviation=False))
     f.update({"pil.c": pil.pil_program(), "pil_config.h": pil.pil_config_fixed(prefix, plan.word),

@@ -392,7 +392,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
                 raise
             raise ConfigError("--precision", precision, "fixed-point support not installed") from None
         files = dict(fx.render_fixed(dd, precision, target))
-        prefix = fx.prefix_for(precision) if hasattr(fx, "prefix_for") else f"regen_{precision}"
+        prefix = fx.prefix_for(precision, scheme)
         for name in [n for n in files if n.endswith("_plan.json")]:
             extra["fixedpoint"] = json.loads(files[name])
     ctx_h = {"generator": GENERATOR, "digest": params_digest(dd)}
@@ -406,6 +406,9 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
                 raise
             raise ConfigError("--target", target, "Cortex-M target support not installed") from None
         files.update(tg.build_files(target, dict(files)))
+        report = files.get(f"{target}_build.json")
+        if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
+            extra["target_build"] = json.loads(report)
     man = manifest(dd, precision, target, files, extra)
     files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)

@@ -833,9 +833,13 @@ def c_int(v: int, bits: int) -> str:
     return f"({m}({v + 1}) - 1)" if v == -(1 << (bits - 1)) else f"{m}({v})"
 
 
-def prefix_for(precision: str) -> str:
-    """C symbol and file prefix of a fixed-point emission."""
-    return "regen_fx16" if precision == "fixed16" else "regen_fx32"
+def prefix_for(precision: str, scheme: str) -> str:
+    """C symbol and file prefix of a fixed-point emission, e.g. ``regen_s1_fx16``.
+
+    The scheme is part of it (as in the float ``regen_s1``), so designs of several schemes and word
+    lengths link into one firmware without symbol clashes.
+    """
+    return f"regen_{scheme.lower()}_{'fx16' if precision == 'fixed16' else 'fx32'}"
 
 
 def render_fixed(discrete_design, precision: str, target: str = "host", *, plan: FixedPlan | None = None,
@@ -857,7 +861,7 @@ def render_fixed(discrete_design, precision: str, target: str = "host", *, plan:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
                              keep_trailing_newline=True)
-    prefix = prefix_for(precision)
+    prefix = prefix_for(precision, discrete_design.design.scheme)
     ctx = {"plan": plan, "prefix": prefix, "PREFIX": prefix.upper(), "W": plan.word, "ACC": plan.acc,
            "wt": f"int{plan.word}_t", "at": f"int{plan.acc}_t", "c_int": c_int, "target": target,
            "scale": lambda f: f"2^{-f}", "signals": plan.signals,

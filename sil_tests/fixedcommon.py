@@ -169,7 +169,7 @@ class CCurrent:
 
 
 def _sil_sources(precision: str, tighten: str, scheme: str = "S1") -> tuple[dict, list[str]]:
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, scheme)
     f = dict(files(precision, tighten, scheme))
     f["sil_batch.c"] = build.data_text("sil_batch.c")
     f["pil_config.h"] = pil.pil_config_fixed(prefix, plan(precision, tighten, scheme).word)
@@ -189,7 +189,7 @@ def host_lib(precision: str, tighten: str = "none", cc: str = "gcc", flags: tupl
 def ubsan_exe(precision: str, tighten: str, cc: str, inputs: dict):
     """Host PIL program built with UBSan (every report fatal) over ``inputs``."""
     require_tools(cc)
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, "S1")
     p = plan(precision, tighten)
     f = dict(files(precision, tighten))
     f.update({"pil.c": pil.pil_program(), "pil_config.h": pil.pil_config_fixed(prefix, p.word),
@@ -204,7 +204,7 @@ def ubsan_exe(precision: str, tighten: str, cc: str, inputs: dict):
 
 @functools.lru_cache(maxsize=None)
 def fixed_pil_files(precision: str) -> tuple[dict, list[str], dict]:
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, "S1")
     p = plan(precision)
     ins = pil.fixed_inputs(p, sequence())
     f = dict(files(precision))

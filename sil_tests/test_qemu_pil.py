@@ -49,7 +49,7 @@ def test_guest_exit_status_reaches_the_host():
 @pytest.mark.parametrize("precision", fc.PRECISIONS)
 def test_m0_fixed_links_no_soft_float(precision):
     img = fc.image(precision, "cortex-m0")
-    core = img.objects[f"{fp.prefix_for(precision)}.c"]
+    core = img.objects[f"{fp.prefix_for(precision, 'S1')}.c"]
     soft = re.compile(r"^__aeabi_[fd]|^__(add|sub|mul|div|neg|fix|float|extend|trunc|cmp|eq|ne|lt|le|gt|ge|un)[sdt]f")
     for syms in (build.undefined_symbols(core), build.defined_symbols(img.elf)):
         bad = sorted(s for s in syms if soft.search(s))
@@ -57,13 +57,13 @@ def test_m0_fixed_links_no_soft_float(precision):
     # sanity of the check itself: the optional SI-conversion file does need them on the M0
     d = fc.workdir(f"si-{precision}")
     f = fc.files(precision)
-    si = build.cross_build("cortex-m0", f, [f"{fp.prefix_for(precision)}_si.c"], d, link=False)
-    assert any(soft.search(s) for s in build.undefined_symbols(si.objects[f"{fp.prefix_for(precision)}_si.c"]))
+    si = build.cross_build("cortex-m0", f, [f"{fp.prefix_for(precision, 'S1')}_si.c"], d, link=False)
+    assert any(soft.search(s) for s in build.undefined_symbols(si.objects[f"{fp.prefix_for(precision, 'S1')}_si.c"]))
 
 
 def _state_bytes(precision: str, target: str) -> int:
     """sizeof(upper instance) + sizeof(current instance) as the cross compiler lays them out."""
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, "S1")
     src = (f'#include "{prefix}.h"\n'
            f"const char state_probe[sizeof({prefix}_upper_instance) + sizeof({prefix}_current_instance)] = {{0}};\n")
     d = fc.workdir(f"probe-{precision}-{target}")
@@ -80,7 +80,7 @@ def _state_bytes(precision: str, target: str) -> int:
 def test_m0_fixed_size_state_and_stack(precision):
     """Both loops on the M0 in <= 2 KiB of text and <= 128 B of state; worst-case stack recorded."""
     img = fc.image(precision, "cortex-m0")
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, "S1")
     sizes = build.object_sizes([img.objects[f"{prefix}.c"]])
     assert sizes["data"] == 0 and sizes["bss"] == 0          # no global mutable state
     assert sizes["text"] <= 2048, sizes

@@ -184,3 +184,22 @@ def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():
     d3 = _em("S3", "double").files["regen_s3_upper.c"].decode()
     assert "AD[0][1]" not in d3 and "AD[1][0]" not in d3 and "AD[0][0] * x0;" in d3
     assert "AD[0][2]" not in _em("S1").files["regen_s1_upper.c"].decode()
+
+
+def test_cortex_m_manifest_records_measured_sizes_and_fixed_prefix_names_the_scheme():
+    """The manifest carries the cross compiler's text/data/bss and stack (read from its own report
+    file) and fixed-point symbols carry the scheme, so S1 and S2 link side by side."""
+    import json
+
+    from codegen import params as P
+    from codegen.emit import build
+    prm = P.load(None)
+    em1 = build(prm, "S1", precision="fixed16", target="cortex-m0")
+    em2 = build(prm, "S2", precision="fixed16", target="cortex-m0")
+    man = json.loads(em1.files["manifest.json"])
+    assert man["target_build"] == json.loads(em1.files["cortex-m0_build.json"])
+    assert man["target_build"]["measured"] is True
+    assert 0 < man["target_build"]["sizes_total"]["text"] <= 2048
+    assert em1.prefix == "regen_s1_fx16" and em2.prefix == "regen_s2_fx16"
+    assert "regen_s1_fx16.c" in em1.files and "regen_s2_fx16.c" in em2.files
+    assert not set(n for n in em1.files if n.endswith(".c") and "fx16" in n) & set(em2.files)

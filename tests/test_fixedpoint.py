@@ -271,7 +271,7 @@ def test_render_is_deterministic_integer_only_and_documented(precision):
     a = fp.render_fixed(dd(), precision, plan=plan(precision), deviation=False)
     b = fp.render_fixed(dd(), precision, plan=fp.plan_fixed(dd(), precision), deviation=False)
     assert a == b
-    prefix = fp.prefix_for(precision)
+    prefix = fp.prefix_for(precision, "S1")
     core = _strip_comments(a[f"{prefix}.c"].decode() + a[f"{prefix}.h"].decode())
     assert not re.search(r"\b(float|double)\b", core)
     assert not re.search(r"\d\.\d|\d[eE][+-]?\d|0x1p", core)          # no floating literal
