@@ -105,6 +105,23 @@ def _dot(terms: list[tuple[str, float]]) -> str:
     return " + ".join(parts) if parts else "ZERO"
 
 
+def _fma_chain(terms: list[tuple[str, float]], fma: str) -> str:
+    """The sum of ``_dot`` with every addition fused into a multiply: fma(c2, v2, fma(c1, v1, c0 * v0)).
+
+    Used for single precision on the Cortex-M4F, whose FPU has a fused multiply-add (vfma.f32) that
+    strict C99 code (no contraction) would not use: one instruction per multiply-accumulate instead
+    of two. The explicit call keeps the host build of the same code bit-identical, because C99's
+    fmaf is correctly rounded on every conforming libm, exactly like the instruction.
+    """
+    parts = [(c, v) for c, v, k in terms if k != 0.0]
+    if not parts:
+        return "ZERO"
+    expr = f"{parts[0][0]} * {parts[0][1]}"
+    for c, v in parts[1:]:
+        expr = f"{fma}({c}, {v}, {expr})"
+    return expr
+
+
 def _real_pole_pairs(Ad: np.ndarray) -> dict[int, int]:
     """{row: partner} for consecutive decoupled 1x1 blocks (real poles) of A, paired like a 2x2 block.
 
@@ -140,6 +157,8 @@ def float_context(dd, precision: str, target: str) -> dict:
     out_terms = [(f"CD[{j}]", f"x{j}", Cd[0, j]) for j in range(nk)]
     out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
     state_exprs = []
+    use_fma = (target, precision) == ("cortex-m4f", "float")
+    combine = (lambda t: _fma_chain(t, "fmaf")) if use_fma else _dot  # noqa: E731
     partner = _real_pole_pairs(Ad) if (target, precision) == ("host", "float") else {}
     for i in range(nk):
         # input terms first: every row then starts with the same pattern, which lets compilers
@@ -147,7 +166,7 @@ def float_context(dd, precision: str, target: str) -> dict:
         terms = [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
         # (a non-zero marker keeps the zero coupling term of a paired real pole)
         terms += [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
-        state_exprs.append(_dot(terms).replace("ZERO", zero))
+        state_exprs.append(combine(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification
     guarantee = [f"Guarantee ({d.mode} mode): {d.guarantee}.", NOT_GUARANTEED[d.mode], SAMPLING_NOTE]
@@ -171,7 +190,7 @@ def float_context(dd, precision: str, target: str) -> dict:
         "h": h, "prefix": prefix, "PREFIX": prefix.upper(), "real": precision, "zero": zero,
         "lit": lit, "lit_plain": lambda x: f"{x:g}", "nk": nk, "realization": dd.realization_name,
         "Ad": Ad.tolist(), "Bd": Bd.tolist(), "Cd": Cd[0].tolist(), "Dd": Dd[0].tolist(),
-        "out_expr": _dot(out_terms).replace("ZERO", zero), "state_exprs": state_exprs,
+        "out_expr": combine(out_terms).replace("ZERO", zero), "state_exprs": state_exprs,
         "paired_real_poles": sorted((i, j) for i, j in partner.items() if i < j),
         "uses": {"AD": bool(np.any(Ad)), "BD": bool(np.any(Bd)), "CD": bool(np.any(Cd)),
                  "DD": bool(np.any(Dd))},

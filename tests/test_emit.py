@@ -203,3 +203,16 @@ def test_cortex_m_manifest_records_measured_sizes_and_fixed_prefix_names_the_sch
     assert em1.prefix == "regen_s1_fx16" and em2.prefix == "regen_s2_fx16"
     assert "regen_s1_fx16.c" in em1.files and "regen_s2_fx16.c" in em2.files
     assert not set(n for n in em1.files if n.endswith(".c") and "fx16" in n) & set(em2.files)
+
+
+def test_m4f_float_fuses_multiply_adds_and_host_does_not():
+    """Cortex-M4F single precision uses fmaf (one vfma.f32 per MAC; bit-identical on the host because
+    C99 fmaf is correctly rounded), the host and double emissions keep plain products."""
+    from codegen import params as P
+    from codegen.emit import build
+    prm = P.load(None)
+    m4 = build(prm, "S1", precision="float", target="cortex-m4f").files["regen_s1_upper.c"].decode()
+    host = build(prm, "S1", precision="float").files["regen_s1_upper.c"].decode()
+    dbl = build(prm, "S1", precision="double", target="cortex-m4f").files["regen_s1_upper.c"].decode()
+    assert m4.count("fmaf(") >= 10
+    assert "fmaf(" not in host and "fma(" not in dbl

@@ -107,7 +107,7 @@ def cross_build(target: str, files: dict, sources: list[str], out_dir: str | Pat
         _run([gcc, *s.cpu_flags, "-nostartfiles", "-T", str(out_dir / f"{target}.ld"),
               "-Wl,--gc-sections", *[f"-Wl,--undefined={k}" for k in keep],
               "--specs=nano.specs", "--specs=nosys.specs", "-o", str(elf),
-              *[str(o) for o in objs.values()], "-lgcc"])
+              *[str(o) for o in objs.values()], "-lm", "-lgcc"])  # -lm: fmaf where the FPU has no fused multiply-add
     return Image(target=target, elf=elf, objects=objs, su_files=sus)
 
 
