@@ -51,7 +51,7 @@ def main() -> None:
                                          region=ds.pole_region, solver=solver, margin=ds.lmi_margin,
                                          tie_break=ds.tie_break)
                 row[solver] = timed(f, a.repeat)
-            (tc, (sc, _)), (ts, (ss, st)) = row["clarabel"], row["scs"]
+            (tc, (sc, _)), (ts, (ss, _)) = row["clarabel"], row["scs"]
             g = lambda s: f"{s.gamma:11.5f}" if s else f"{'-':>11}"
             r = lambda s: f"{s.max_residual:10.2e}" if s else f"{'failed':>10}"
             print(f"{scheme:6} {mode:9} {tc:10.3f} {ts:8.3f} {ts / tc:8.1f} {g(sc)} {g(ss)[1:]} {r(sc)} {r(ss)}")

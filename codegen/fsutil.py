@@ -10,6 +10,25 @@ from pathlib import Path
 from .errors import ConfigError
 
 
+def cache_dir() -> Path:
+    """Per-user folder for build products compiled at run time (kernels, shims), keyed by hash.
+
+    ``$XDG_CACHE_HOME/regen-suspension-codegen`` (default ``~/.cache``), or a per-uid folder in
+    the temporary directory when that is not writable.
+    """
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    d = Path(base) / "regen-suspension-codegen"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    d = Path(tempfile.gettempdir()) / f"regen-suspension-codegen-{os.getuid()}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
     path = Path(path)

@@ -67,13 +67,14 @@ import numpy as np
 import scipy.linalg as sla
 
 from . import energy as E
-from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step, design_current_loop
+from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step
 from .discretize import DiscreteStateSpace, discretize_controller
 from .errors import ConfigError, UserError
 from .params import Params
 from .plant import quarter_car
 from .road import Road
 from .synthesis.recover import StateSpace
+from .fsutil import cache_dir as _cache_dir
 
 SCHEME_CHOICES = ("S1", "S2", "S3", "passive", "passive-short")
 
@@ -383,20 +384,6 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
 
 _kernel = None
 _kernel_error: str | None = None
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    d = Path(base) / "regen-suspension-codegen"
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        if os.access(d, os.W_OK):
-            return d
-    except OSError:
-        pass
-    d = Path(tempfile.gettempdir()) / f"regen-suspension-codegen-{os.getuid()}"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def _load_kernel():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from codegen import params as P
 from codegen.current_loop import CurrentLoopState, current_loop_step, design_current_loop

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import UserError
+from ..fsutil import cache_dir as _cache_dir
 
 INSTALL_HINT = "install user-mode-linux and kmod (Debian: apt-get install user-mode-linux kmod can-utils; scripts/setup.sh)"
 
@@ -115,20 +116,6 @@ def unavailable_reason() -> str | None:
     if shutil.which("ip") is None:
         return "ip (iproute2) is missing: apt-get install iproute2"
     return None
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    d = Path(base) / "regen-suspension-codegen"
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        if os.access(d, os.W_OK):
-            return d
-    except OSError:
-        pass
-    d = Path(tempfile.gettempdir()) / f"regen-suspension-codegen-{os.getuid()}"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def ptrace_shim() -> Path | None:

@@ -135,7 +135,7 @@ class _Problem:
         return MA, MP
 
     def bounded_real(self, w_weight: cp.Expression | float, z_weight: cp.Expression | float) -> None:
-        sp, n = self.sp, self.n
+        sp = self.sp
         X, Y, Ah, Bh, Ch, Dh = self.X, self.Y, self.Ah, self.Bh, self.Ch, self.Dh
         nw, nz = sp.B1.shape[1], sp.C1.shape[0]
         m11 = sp.A @ X + X @ sp.A.T + sp.B2 @ Ch + (sp.B2 @ Ch).T

@@ -57,7 +57,6 @@ def hinf_norm(A, B, C, D, rtol: float = 1e-9, max_iter: int = 100) -> tuple[floa
     ev = np.linalg.eigvals(A)
     if np.max(ev.real) >= 0:
         raise ValueError("hinf_norm: A is not Hurwitz")
-    n = A.shape[0]
     cands = [0.0] + [abs(complex(p).imag) for p in ev] + [float(np.max(np.abs(ev)))]
     cands += [abs(p) for p in ev]
     lb, wpk = float(np.linalg.svd(D, compute_uv=False)[0]), np.inf
