@@ -31,8 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 # this file is bench/can.py: drop its folder from the path, or `import can` would import it
 # instead of python-can
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-sys.path.insert(0, str(ROOT))
+import _benchpath  # noqa: E402,F401  (must precede `import codegen`)
 
 PING_C = r"""
 #define _GNU_SOURCE

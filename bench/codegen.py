@@ -19,13 +19,9 @@ Usage: ``python bench/codegen.py [--schemes S1,S2,S3] [--sil-seconds 60]``.
 
 from __future__ import annotations
 
-import os
-import sys
-
-# this file is named like the package: run as a script, its folder must not shadow `codegen`; the
-# repository root goes first instead (so the bench measures this checkout, not another install)
-if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
-    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+import _benchpath  # noqa: F401  (first: bench/codegen.py must not shadow the package)
+import os  # noqa: E402
+import sys  # noqa: E402
 
 import argparse  # noqa: E402
 import re  # noqa: E402

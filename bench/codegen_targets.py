@@ -19,12 +19,9 @@ Usage: ``python bench/codegen_targets.py [--steps 200]``.
 
 from __future__ import annotations
 
-import os
-import sys
-
-# this folder holds bench/codegen.py: as a script, it must not shadow the `codegen` package
-if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
-    sys.path.pop(0)
+import _benchpath  # noqa: F401  (first: bench/codegen.py must not shadow the package)
+import os  # noqa: E402
+import sys  # noqa: E402
 
 import argparse  # noqa: E402
 import re  # noqa: E402

@@ -13,13 +13,7 @@ Target: >= 20x real time for the C path. Usage: ``python bench/simulate.py [--py
 
 from __future__ import annotations
 
-import os
-import sys
-
-# run as a script, this folder (which holds bench/codegen.py) must not shadow the package `codegen`:
-# the repository root goes first (so the bench also measures this checkout, not another install)
-if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
-    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+import _benchpath  # noqa: F401  (first: bench/codegen.py must not shadow the package)
 
 import argparse  # noqa: E402
 import time  # noqa: E402

@@ -11,6 +11,7 @@ Usage: python bench/synthesis.py [--repeat 5] [--schemes S1,S2,S3]
 
 from __future__ import annotations
 
+import _benchpath  # noqa: F401  (must precede `import codegen`)
 import argparse
 import statistics
 import time
