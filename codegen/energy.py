@@ -40,10 +40,6 @@ import scipy.signal as sig
 from .params import Params
 from .plant import motor_model, quarter_car
 
-Z_NAMES = ("stroke", "body_velocity", "tyre_deflection", "wheel_velocity", "current", "voltage",
-           "road_velocity")
-
-
 def plant_generator(params: Params, open_circuit: bool = False) -> np.ndarray:
     """F (7, 7) of z' = F z, z = [x1..x4, I (A), U (V), w (m/s)], U and w constant.
 

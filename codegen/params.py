@@ -305,6 +305,8 @@ def load(path: str | Path | None) -> Params:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("--config", str(p), f"cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError("--config", str(p), "is not UTF-8 text (TOML files are UTF-8)") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -25,9 +25,6 @@ from .errors import ConfigError
 from .params import Params
 
 SCHEMES = ("S1", "S2", "S3")
-STATE_NAMES = ("stroke", "body_velocity", "tyre_deflection", "wheel_velocity")
-Z4_NAMES = ("stroke_ratio", "tyre_load_ratio", "force_ratio")
-Y_NAMES = ("stroke", "body_velocity")
 
 
 @dataclass(frozen=True)

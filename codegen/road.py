@@ -88,9 +88,16 @@ class Road:
         return float(np.sum(w * w) * (t[1] - t[0]))
 
 
+# the same bounds as the config fields road.duration and road.speed_kmh (codegen.params)
+_UPPER = {"s": 3600.0, "km/h": 300.0}
+
+
 def _check_positive(fieldname: str, value: float, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(fieldname, value, f"allowed a positive, finite number in {unit}")
+    hi = _UPPER.get(unit, math.inf)
+    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            or value <= 0 or value > hi):
+        rng = f"(0, {hi:g}] {unit}" if math.isfinite(hi) else f"a positive, finite number in {unit}"
+        raise ConfigError(fieldname, value, f"allowed {rng}")
     return float(value)
 
 

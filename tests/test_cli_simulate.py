@@ -44,6 +44,10 @@ def test_table_and_csv(tmp_path, capsys):
     (["--duration", "0"], "--duration"),
     (["--road", "gravel"], "--road"),
     (["--mode", "printed"], "--mode"),
+    (["--road", "iso8608", "--duration", "1e9"], "--duration"),
+    (["--road", "bump", "--seed", "3"], "--seed"),
+    (["--road", "step", "--class", "C"], "--class"),
+    (["--csv", "/"], "--csv"),
 ])
 def test_bad_input_one_line_exit_2(capsys, argv, field):
     assert main(["simulate", "--scheme", "S1", *argv]) == 2
@@ -63,3 +67,11 @@ def test_missing_design_exit_2_subprocess():
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and "infeasible" in p.stderr and "Traceback" not in p.stderr
     assert p.stdout == ""
+
+
+def test_passive_refuses_design_options(capsys):
+    assert main(["simulate", "--scheme", "passive", "--mode", "rigorous"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--mode" in err
+    assert main(["simulate", "--scheme", "passive-short", "--design-envelope"]) == 2
+    assert "--design-envelope" in capsys.readouterr().err

@@ -62,3 +62,30 @@ def test_saturation_limits_voltage_and_antiwindup_avoids_overshoot(default_param
     # the design's unsaturated overshoot for zeta = 0.9 is < 0.2 %; back-calculation stays near it
     assert over_aw < 0.02 * 11.0
     assert over_none > 2 * over_aw + 0.05, (over_none, over_aw)
+
+
+def test_unreachable_reference_saturates_without_windup(default_params):
+    """5 A against 0.6 m/s of back-EMF (54 V > 48 V supply) is unreachable for 0.5 s; when the
+    back-EMF drops to 0.2 m/s the current must settle with the design's overshoot, not with the
+    discharge of an integrator that wound up for half a second (shown by anti_windup = "none")."""
+    def run(prm):
+        d = design_current_loop(prm)
+        m = prm.motor
+        ad = math.exp(-m.resistance / m.inductance * d.ts)
+        g = (1 - ad) / m.resistance
+        st, i, out = CurrentLoopState(), 0.0, []
+        for k in range(15000):
+            v = 0.6 if k < 5000 else 0.2
+            u, _ = current_loop_step(d, st, 5.0, i)
+            i = ad * i + g * (u - m.phi * v)
+            out.append((i, u))
+        return np.array(out)
+
+    aw = run(default_params)
+    none = run(P.override(default_params, "current_loop", anti_windup="none"))
+    assert np.all(np.abs(aw[:, 1]) <= default_params.motor.supply_voltage + 1e-12)
+    assert aw[4999, 0] < 5.0  # really unreachable while v = 0.6 m/s
+    over_aw, over_none = aw[5000:, 0].max() - 5.0, none[5000:, 0].max() - 5.0
+    assert over_aw < 0.05 * 5.0, over_aw
+    assert over_none > 10 * max(over_aw, 0.01), (over_none, over_aw)
+    assert abs(aw[-1, 0] - 5.0) < 1e-6

@@ -65,6 +65,9 @@ def test_invalid_toml_and_missing_file(tmp_path):
         P.load(f)
     with pytest.raises(ConfigError, match="cannot be read"):
         P.load(tmp_path / "nope.toml")
+    f.write_bytes(b"\xff\xfe[vehicle]")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        P.load(f)
 
 
 def test_override_validates():

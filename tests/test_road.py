@@ -28,7 +28,7 @@ def test_iso_psd_matches_octave_bands():
     0.05-2 cycles/m within 10 % of ISO 8608 (average of 6 seeds)."""
     V_kmh, T, fs = 30.0, 200.0, 400.0
     V = V_kmh / 3.6
-    edges = [(0.05, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 0.8), (0.8, 1.6), (1.0, 2.0)]
+    edges = [(0.05, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 0.8), (0.8, 1.6), (1.6, 2.0)]  # last one clipped at 2
     acc = np.zeros(len(edges))
     seeds = range(6)
     for seed in seeds:

@@ -164,13 +164,28 @@ def test_pole_region_is_respected(default_params):
     assert d.split_condition >= 1.0
 
 
-def test_scs_is_selectable(default_params):
+def test_scs_is_selectable_and_judged_by_the_independent_check(default_params):
+    """SCS at practical tolerances often returns points that violate the LMIs (NOTES 7). Whatever it
+    returns, the package must accept it exactly when the closed loop recomputed here (SLICOT norm of
+    the recovered controller) meets the claimed gamma, and refuse it (one line) otherwise."""
+    from codegen.errors import VerificationError
+    from codegen.synthesis.lmi import scale_plant, scaling_for, solve_design
+    from codegen.synthesis.recover import recover
+
     prm = P.override(default_params, "design", solver="scs")
-    try:
+    ds = prm.design
+    sp = scale_plant(plant(prm, "S1"), scaling_for(prm))
+    sol, status = solve_design(sp, mode="hinf", rho=prm.rho, peak_form=ds.peak_form,
+                               region=ds.pole_region, solver="scs", margin=ds.lmi_margin,
+                               tie_break=ds.tie_break)
+    assert sol is not None and sol.solver == "scs", status
+    k, _ = recover(sol, sp)
+    cl, nz = lft_closed_loop(prm, "S1", k)
+    ok = np.max(np.linalg.eigvals(cl.A).real) < 0 and slicot_hinf(cl[:nz, :]) <= sol.gamma * (1 + 1e-3)
+    if ok:
         d = synthesize(prm, "S1", "hinf")
-    except Exception as exc:  # SCS may fail verification; it must do so loudly and in one line
-        from codegen.errors import VerificationError
-        assert isinstance(exc, VerificationError) and "\n" not in str(exc)
+        assert d.solver["name"] == "scs" and d.verification.hinf_norm <= d.gamma * (1 + 1e-3)
     else:
-        assert d.solver["name"] == "scs"
-        assert d.verification.hinf_norm <= d.gamma * (1 + 1e-3)
+        with pytest.raises(VerificationError) as ei:
+            synthesize(prm, "S1", "hinf")
+        assert "\n" not in str(ei.value)

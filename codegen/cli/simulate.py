@@ -79,12 +79,24 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..simulate import SCHEME_CHOICES, metrics, progress_bar
     from ..simulate import run as sim_run
+    from ..synthesis.design import MODES
 
     prm = P.load(args.config)
     if args.scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
-    if args.mode is not None and args.mode not in ("paper", "rigorous", "hinf"):
-        raise ConfigError("--mode", args.mode, "allowed one of paper, rigorous, hinf")
+    modes = [m for m in MODES if m != "printed"]  # printed is infeasible by construction
+    if args.mode is not None and args.mode not in modes:
+        raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(modes))
+    passive = args.scheme.startswith("passive")
+    # options that would be silently ignored are refused instead
+    if passive and (args.mode is not None or args.design_envelope):
+        raise ConfigError("--mode" if args.mode is not None else "--design-envelope",
+                          args.mode if args.mode is not None else True,
+                          f"not allowed with --scheme {args.scheme} (no controller is designed)")
+    if args.road != "iso8608":
+        for opt, val in (("--class", args.iso_class), ("--seed", args.seed)):
+            if val is not None:
+                raise ConfigError(opt, val, "allowed only with --road iso8608")
     if args.upper not in ("discrete", "continuous"):
         raise ConfigError("--upper", args.upper, "allowed discrete or continuous")
     if args.iso_class is not None:
@@ -97,10 +109,12 @@ def run(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         from ..fsutil import check_writable_dir
+        if Path(args.csv).is_dir():
+            raise ConfigError("--csv", args.csv, "must be a file path, not a directory")
         check_writable_dir(Path(args.csv).resolve().parent, "--csv")
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
-    mode = None if args.scheme.startswith("passive") else (args.mode or prm.design.mode)
+    mode = None if passive else (args.mode or prm.design.mode)
     res = sim_run(prm, args.scheme, road, mode or "paper", upper=args.upper,
                   design_envelope=args.design_envelope, substeps=args.substeps,
                   progress=progress_bar(f"{args.scheme} {road.name}"))

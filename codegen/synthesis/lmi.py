@@ -34,17 +34,15 @@ from ..plant import Plant
 
 @dataclass(frozen=True)
 class Scaling:
-    """x = Tx xs, u = su us, y = Ty ys (diagonal scalings, SI per scaled unit), tau = omega t.
+    """x = Tx xs, u = su us, y = Ty ys (diagonal scalings, SI per scaled unit).
 
-    Time is scaled by ``omega`` (rad/s) as well: the scaled plant is (A/omega, B/omega, C, D), which
-    keeps every frequency response value (so gamma) unchanged, divides the poles by omega and the
-    controllability Gramian by omega; the peak corners are therefore divided by omega too.
+    Time is not scaled: with the disk LMI normalised by its radius, scaling time by 10-70 rad/s made
+    clarabel return inaccurate points (S3 paper mode) for the paper's data.
     """
 
     Tx: np.ndarray
     su: float
     Ty: np.ndarray
-    omega: float
 
 
 @dataclass(frozen=True)
@@ -66,17 +64,13 @@ def scaling_for(params: Params) -> Scaling:
     static_deflection = params.tyre_static_load / params.vehicle.ku
     Tx = np.diag([params.limits.hmax, 1.0, static_deflection, 1.0])
     Ty = np.diag([params.limits.hmax, 1.0])
-    # Time scaling is kept available but off: with the disk LMI normalised by its radius, omega = 1
-    # gave the most accurate interior-point solutions for the paper's data (omega of 10-70 rad/s
-    # made clarabel return inaccurate points for S3 paper mode).
-    omega = 1.0
-    return Scaling(Tx=Tx, su=params.limits.umax, Ty=Ty, omega=omega)
+    return Scaling(Tx=Tx, su=params.limits.umax, Ty=Ty)
 
 
 def scale_plant(p: Plant, s: Scaling) -> ScaledPlant:
     Ti = np.linalg.inv(s.Tx)
     return ScaledPlant(
-        A=Ti @ p.A @ s.Tx / s.omega, B1=Ti @ p.B1 / s.omega, B2=Ti @ p.B2 * s.su / s.omega, C1=p.C1 @ s.Tx, D11=p.D11,
+        A=Ti @ p.A @ s.Tx, B1=Ti @ p.B1, B2=Ti @ p.B2 * s.su, C1=p.C1 @ s.Tx, D11=p.D11,
         D12=p.D12 * s.su, C2=p.C2 @ s.Tx, D22=p.D22 * s.su, Cy=np.linalg.inv(s.Ty) @ p.Cy @ s.Tx,
         scaling=s)
 
@@ -179,14 +173,13 @@ class _Problem:
                                                 [ri, si, cp.reshape(c, (1, 1), order="F")]]))
 
     def region(self, reg: PoleRegion) -> None:
-        """D-region LMIs; radii and rates in rad/s of real time (scaled here by omega)."""
+        """D-region LMIs (radius in rad/s, decay rate in 1/s, sector half-angle in degrees)."""
         MA, MP = self._MA_MP()
-        om = self.sp.scaling.omega
         if reg.disk_radius > 0:
-            r = reg.disk_radius / om
+            r = reg.disk_radius  # divided out: entries O(1) instead of O(r)
             self.add_psd("disk", cp.bmat([[MP, MA / r], [MA.T / r, MP]]))
         if reg.min_decay > 0:
-            self.add_psd("decay", -(MA + MA.T + 2 * (reg.min_decay / om) * MP))
+            self.add_psd("decay", -(MA + MA.T + 2 * reg.min_decay * MP))
         if reg.max_angle_deg > 0:
             th = math.radians(reg.max_angle_deg)
             s, c = math.sin(th), math.cos(th)
@@ -244,17 +237,16 @@ def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, regi
     """
     pb = _Problem(sp, margin)
     g2 = cp.Variable(name="gamma2", nonneg=True)
-    om = sp.scaling.omega  # c P^-1 c' (real time) = omega * c Ps^-1 c' (scaled time)
     pb.coupling()
     if mode == "paper":
         pb.bounded_real(g2, 1.0)
-        pb.peak("lumped", 1.0 / om)
+        pb.peak("lumped", 1.0)
     elif mode == "printed":
         pb.bounded_real(1.0, g2)
-        pb.peak("lumped", 1.0 / om)
+        pb.peak("lumped", 1.0)
     elif mode == "rigorous":
         pb.bounded_real(1.0, g2)
-        pb.peak(peak_form, 1.0 / (rho * om))
+        pb.peak(peak_form, 1.0 / rho)
     elif mode == "hinf":
         pb.bounded_real(1.0, g2)
     else:
@@ -282,4 +274,4 @@ def solve_envelope(sp: ScaledPlant, *, peak_form: str, region: PoleRegion, solve
     status, dt = pb.solve(t + tie_break * 1e-3 * pb.regularizer(), solver)
     if status not in _OK:
         return None, status
-    return pb.solution(status, solver, dt, gamma=None, t=float(t.value) * sp.scaling.omega), status
+    return pb.solution(status, solver, dt, gamma=None, t=float(t.value)), status

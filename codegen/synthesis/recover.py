@@ -49,6 +49,5 @@ def recover(sol: LmiSolution, sp: ScaledPlant) -> tuple[StateSpace, float]:
     # back to SI units: us = Cks xi + Dks ys, ys = Ty^-1 y, u = su us
     s = sp.scaling
     Tyi = np.linalg.inv(s.Ty)
-    # and back to real time: dxi/dt = omega (Aks xi + Bks ys)
-    ctrl = StateSpace(A=s.omega * Ak, B=s.omega * Bk @ Tyi, C=s.su * Ck, D=s.su * Dk @ Tyi)
+    ctrl = StateSpace(A=Ak, B=Bk @ Tyi, C=s.su * Ck, D=s.su * Dk @ Tyi)
     return ctrl, cond
