@@ -64,13 +64,47 @@ def check_writable_dir(path: str | Path, field: str = "--out") -> Path:
     return p
 
 
-def atomic_write_tree(out_dir: str | Path, files: dict[str, bytes], field: str = "--out") -> None:
+def atomic_write_tree(out_dir: str | Path, files: dict[str, bytes], field: str = "--out", *,
+                      marker: str = "manifest.json") -> None:
     """Replace the directory ``out_dir`` by exactly ``files`` (relative path -> content), atomically.
 
     The new tree is written into a sibling temporary folder, then swapped in with two renames; on
-    any failure the existing ``out_dir`` is left untouched.
+    any failure the existing ``out_dir`` is left untouched. An existing, non-empty ``out_dir`` is
+    replaced only if it holds ``marker`` (the file every output of this kind has), so pointing
+    ``--out`` at an unrelated folder is refused instead of wiping it. File-system errors (read-only
+    or pseudo file systems, a busy mount point) become one-line :class:`ConfigError`s.
+    """
+    out = check_output_dir(out_dir, field, marker)
+    try:
+        _swap_tree(out, files)
+    except OSError as exc:
+        raise ConfigError(field, str(out), f"cannot be written ({exc.strerror or exc})") from None
+
+
+def check_output_dir(out_dir: str | Path, field: str = "--out", marker: str = "manifest.json") -> Path:
+    """Everything :func:`atomic_write_tree` needs, checked up front (call it before slow work).
+
+    Refuses (one line) a path that is a file, an existing non-empty folder without ``marker``, and a
+    place where a sibling temporary folder cannot actually be created (root passes ``os.access``
+    checks on read-only and pseudo file systems, so this tries it).
     """
     out = check_writable_dir(out_dir, field)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(field, str(out), "must be a directory")
+    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+        raise ConfigError(field, str(out), f"exists and is not an output of gen-controller (no {marker}); "
+                                           "choose another folder or empty it")
+    if out.resolve() == Path(out.resolve().anchor) or out.is_mount():
+        raise ConfigError(field, str(out), "must not be a mount point or the root folder")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix=f".{out.name}.probe.", dir=out.parent))
+    except OSError as exc:
+        raise ConfigError(field, str(out), f"cannot be written ({exc.strerror or exc})") from None
+    return out
+
+
+def _swap_tree(out: Path, files: dict[str, bytes]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.new.", dir=out.parent))
     try:

@@ -393,8 +393,8 @@ def build_report(params: Params, stream=None) -> dict[str, bytes]:
 
 def write_report(params: Params, out_dir: str, stream=None) -> dict[str, bytes]:
     """Build the report and replace ``out_dir`` with it atomically."""
-    from .fsutil import atomic_write_tree, check_writable_dir
-    check_writable_dir(out_dir)
+    from .fsutil import atomic_write_tree, check_output_dir
+    check_output_dir(out_dir, "--out", "report.md")  # before the minutes of simulation
     files = build_report(params, stream)
-    atomic_write_tree(out_dir, files)
+    atomic_write_tree(out_dir, files, marker="report.md")
     return files

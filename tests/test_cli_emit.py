@@ -74,8 +74,10 @@ def test_emit_options(tmp_path):
 
 
 def _existing(tmp_path) -> Path:
+    """An earlier output folder (it has a manifest) that a failed emission must leave as it is."""
     out = tmp_path / "keep"
     out.mkdir()
+    (out / "manifest.json").write_text("{}")
     (out / "mine.txt").write_text("precious")
     return out
 
@@ -111,7 +113,7 @@ def test_refused_discretization_exit_2_output_untouched(tmp_path, capsys):
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "refusing to emit" in err
-    assert _snapshot(out) == {"mine.txt": b"precious"}
+    assert _snapshot(out) == {"manifest.json": b"{}", "mine.txt": b"precious"}
 
 
 def test_unwritable_output_exit_2(tmp_path, capsys):

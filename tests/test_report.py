@@ -25,7 +25,8 @@ def test_report_end_to_end(tmp_path, capsys):
     cfg.write_text("[road]\nduration = 4.0\n")
     out = tmp_path / "rep"
     (out).mkdir()
-    (out / "stale.txt").write_text("old")          # replaced as a whole, atomically
+    (out / "report.md").write_text("old")          # an earlier report: replaced as a whole, atomically
+    (out / "stale.txt").write_text("old")
     assert main(["report", "--config", str(cfg), "--out", str(out)]) == 0
     cap = capsys.readouterr()
     assert cap.err == "" and cap.out == ""          # quiet when not on a terminal

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import params as P
     from .. import road as R
     from ..errors import ConfigError, UserError
-    from ..fsutil import atomic_write_tree, check_writable_dir
+    from ..fsutil import atomic_write_tree, check_output_dir
     from ..simulate import metrics
     from ..canbus import dbc, reference, report, scenario as S, vcan
 
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--scheme", args.scheme, "allowed one of S1, S2, S3")
     if args.road not in ("bump", "iso8608"):
         raise ConfigError("--road", args.road, "allowed bump or iso8608")
-    out = check_writable_dir(args.out)
+    out = check_output_dir(args.out, "--out", "summary.json")  # before the scenario runs
     prm = P.load(args.config)
     if vcan.backend() is None:
         raise UserError(vcan.unavailable_reason())
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             "suspension.dbc": (bench.workdir / "suspension.dbc").read_bytes(),
             "harness.dbc": (bench.workdir / "harness.dbc").read_bytes(),
         }
-    atomic_write_tree(out, files)
+    atomic_write_tree(out, files, marker="summary.json")
     print(text, end="")
     print(f"wrote {', '.join(sorted(files))} to {out}")
     return 0

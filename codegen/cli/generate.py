@@ -23,10 +23,12 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import params as P
     from ..emit import default_emissions
-    from ..fsutil import check_writable_dir
+    from ..emit import DEFAULT_SCHEMES
+    from ..fsutil import check_output_dir
 
     out = Path(args.out)
-    check_writable_dir(out, "--out")
+    for scheme in DEFAULT_SCHEMES:
+        check_output_dir(out / scheme, "--out")
     emissions = default_emissions(P.load(args.config))  # everything is verified before writing
     for scheme, em in emissions.items():
         em.write(out / scheme, "--out")
