@@ -550,6 +550,12 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
         out["i_ref_error_bound_note"] = ("guaranteed |i_ref(C) - i_ref(float)| for every input "
                                          "sequence within the plausibility ranges (l1 gain of the "
                                          "quantization-error system)")
+        # a guarantee looser than the current limit says nothing: flag the word length
+        out["i_ref_error_bound_meaningful"] = bool(out["i_ref_error_bound_A"] < dd.i_max)
+        if not out["i_ref_error_bound_meaningful"]:
+            out["warning"] = (f"the guaranteed i_ref error ({out['i_ref_error_bound_A']:.3g} A) exceeds "
+                              f"i_max ({dd.i_max:.3g} A): coefficients or states are too coarse at "
+                              f"{plan.precision} for this realization; prefer fixed32")
     return out
 
 
@@ -621,6 +627,7 @@ def closed_loop_deviation(dd, plan: FixedPlan, road_s: float = 5.0) -> dict:
         out[rd.name] = row
     out["max_rel"] = worst
     out["bound_rel"] = max(DEVIATION_MARGIN * worst, DEVIATION_FLOOR)
+    out["bound_kind"] = "empirical (measured on two road stretches, not a proof)"
     out["note"] = (f"metrics of {plan.precision} (bit-true model) vs float along the bump and "
                    f"{road_s:g} s of the ISO road; bound_rel = max({DEVIATION_MARGIN:g} x max_rel, "
                    f"{DEVIATION_FLOOR:g}) is the deviation this word length is reported to stay "
