@@ -551,10 +551,11 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
                                          "sequence within the plausibility ranges (l1 gain of the "
                                          "quantization-error system)")
         # a guarantee looser than the current limit says nothing: flag the word length
-        out["i_ref_error_bound_meaningful"] = bool(out["i_ref_error_bound_A"] < dd.i_max)
+        i_max = dd.current_loop.i_max
+        out["i_ref_error_bound_meaningful"] = bool(out["i_ref_error_bound_A"] < i_max)
         if not out["i_ref_error_bound_meaningful"]:
             out["warning"] = (f"the guaranteed i_ref error ({out['i_ref_error_bound_A']:.3g} A) exceeds "
-                              f"i_max ({dd.i_max:.3g} A): coefficients or states are too coarse at "
+                              f"i_max ({i_max:.3g} A): coefficients or states are too coarse at "
                               f"{plan.precision} for this realization; prefer fixed32")
     return out
 
