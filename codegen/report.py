@@ -321,7 +321,14 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
           "- **Real lower loop and sampling.** The paper idealises the current loop; here it runs at "
           f"{params.sampling.rate_lower:g} Hz with the {params.motor.supply_voltage:g} V supply limit "
           "(NOTES 9: back-EMF and L make saturation routine; see `voltage_saturation_fraction`) and the "
-          f"upper controller is sampled at {params.sampling.rate_upper:g} Hz (NOTES 8).",
+          f"upper controller is sampled at {params.sampling.rate_upper:g} Hz (NOTES 8). On the random road "
+          "the supply limit is active for "
+          + ", ".join(f"{lab} {100 * rb[lab]['voltage_saturation_fraction']:.0f} %"
+                      for lab in ("S1", "S2", "S3", "S1 rigorous") if lab in rb)
+          + " of the time: while it is, the force differs from the upper controller's command (see "
+          "`rms_current_error_a`), so the linear H-infinity and peak guarantees, and the powers, describe "
+          "the saturated loop only approximately; the powers above are those of the saturated loop as "
+          "simulated.",
           "- **Rigorous designs** guarantee |z4| <= 1 only for road energies up to rho_max (NOTES 4); at the "
           "paper's bump energy the rigorous problem is infeasible. They are designed at "
           f"{params.design.envelope_margin:g} x rho_max and are checked below on the largest bump they guarantee.",
@@ -349,6 +356,18 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
             claims.append(f"- {s}: constraints {'satisfied' if ok else 'violated'} on the bump "
                           f"(paper: {'satisfied' if PAPER_CONSTRAINTS[s] else 'violated'}) -- "
                           f"{'agrees' if ok == PAPER_CONSTRAINTS[s] else 'differs'}.")
+            if ok != PAPER_CONSTRAINTS[s]:
+                d = res["designs"].get(s)
+                gam = f"gamma = {d.gamma:.4g}, " if d is not None else ""
+                claims.append(
+                    f"  Why: paper mode bounds only the generalized-H2 norm of w -> z4 by gamma "
+                    f"({gam}NOTES 5), which says nothing about this bump, so whether a paper-mode design "
+                    f"meets the constraints depends on which point of the LMI solution set the solver "
+                    f"returns; ours keeps peak stroke at {bb[s]['peak_stroke_ratio']:.3f}, force at "
+                    f"{bb[s]['peak_force_ratio']:.3f}. The paper's S3 controller is not recoverable from "
+                    "the paper (its printed LMIs are infeasible), so its violation cannot be reproduced "
+                    "other than by choosing a worse controller; the `rigorous` designs are the ones whose "
+                    "constraint behaviour is a guarantee rather than an outcome.")
     peaks = {s: bb[s]["peak_body_acc"] for s in PAPER_SCHEMES if s in bb}
     if peaks:
         best = min(peaks, key=peaks.get)
