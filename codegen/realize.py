@@ -221,7 +221,7 @@ def realize(A, B, C, D, *, form: str = "modal", input_scale=(1.0, 1.0)) -> Reali
     A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
     if form not in FORMS:
         from .errors import ConfigError
-        raise ConfigError("realization", form, "allowed one of " + ", ".join(FORMS))
+        raise ConfigError("--realization", form, "allowed one of " + ", ".join(FORMS))
     n = A.shape[0]
     notes: list[str] = []
     blocks: list[int]
