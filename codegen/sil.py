@@ -34,8 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow",
-                "-Wdouble-promotion", "-Werror")
+from .cflags import STRICT as STRICT_FLAGS  # noqa: E402
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
 COMPILERS = ("gcc", "clang")
 

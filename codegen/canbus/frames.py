@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 from .dbc import MessageSpec, Network, SignalSpec, _env
 
-CFLAGS_STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow",
-                 "-Wdouble-promotion", "-Werror"]
+from ..cflags import STRICT  # noqa: E402
+
+CFLAGS_STRICT = list(STRICT)
 
 
 def snake(name: str) -> str:

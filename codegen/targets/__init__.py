@@ -50,8 +50,7 @@ SPECS = {
 }
 
 OPT_FLAGS = ("-O2", "-ffunction-sections", "-fdata-sections")
-WARN_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow",
-              "-Wdouble-promotion", "-Werror")
+from ..cflags import STRICT as WARN_FLAGS  # noqa: E402
 
 
 def spec(target: str) -> TargetSpec:
