@@ -152,24 +152,11 @@ class DiscreteLower:
         return current_loop_step(self.design, self.state, i_ref, i_meas)[0]
 
 
-class OpenCircuit:
-    """``passive``: motor terminals open; I = 0, so u = 0 (the terminal voltage is the back-EMF)."""
-
-    open_circuit = True
-
-    def __init__(self, ts: float):
-        self.ts = float(ts)
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, i_ref: float, i_meas: float) -> float:
-        return 0.0
-
-
 class ShortCircuit:
     """``passive-short``: terminals shorted, U = 0; damping phi^2 / R through the motor's L."""
 
+    open_circuit = False
+
     def __init__(self, ts: float):
         self.ts = float(ts)
 
@@ -178,6 +165,14 @@ class ShortCircuit:
 
     def step(self, i_ref: float, i_meas: float) -> float:
         return 0.0
+
+
+class OpenCircuit(ShortCircuit):
+    """``passive``: motor terminals open; I = 0, so u = 0 (the terminal voltage is the back-EMF).
+
+    ``open_circuit`` tells the simulator to drop the current state; ``step`` is never used for it."""
+
+    open_circuit = True
 
 
 def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str = "discrete",
