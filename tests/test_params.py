@@ -75,3 +75,9 @@ def test_override_validates():
     assert P.override(p, "design.pole_region", disk_radius=0.0).design.pole_region.disk_radius == 0.0
     with pytest.raises(ConfigError, match="limits.hmax"):
         P.override(p, "limits", hmax=80.0)
+
+
+def test_shipped_example_config_loads():
+    from pathlib import Path
+    p = P.load(Path(__file__).resolve().parent.parent / "examples" / "heavier_car.toml")
+    assert p.vehicle.ms == 420.0 and p.sampling.rate_upper == 2000.0 and p.vehicle.mu == 40.0
