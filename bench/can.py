@@ -132,6 +132,13 @@ def ping_pong(n: int, backend: str) -> dict:
     return {k: pct(v) for k, v in res.items()}
 
 
+def hil_frames_per_cycle(n_sub: int) -> int:
+    """PowerSense + PowerActuate parts per cycle on the bench link (susp_hil.h)."""
+    from codegen.canbus.nodes import HIL
+    body = HIL["frame_len"] - HIL["header_len"]
+    return -(-(16 * n_sub + 8) // body) + -(-(9 * n_sub + 8) // body)
+
+
 def closed_loop(duration: float, rt_duration: float) -> dict:
     from codegen import road as R
     from codegen.canbus import reference, report, scenario as S
@@ -162,7 +169,7 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
             "lockstep": {"road_s": duration, "cycles": cycles, "wall_s": ls.wall_s,
                          "x_real_time": duration / ls.wall_s,
                          "vehicle_frames_per_s": n_log / ls.wall_s,
-                         "hil_frames_per_s": 2 * cycles * bench.net.substeps / ls.wall_s,
+                         "hil_frames_per_s": cycles * hil_frames_per_cycle(bench.net.substeps) / ls.wall_s,
                          "identical_to_quantised_in_process_sil": same,
                          "avg_power_regen_w": mb["avg_power_regen_w"],
                          "in_process_sil_wall_s": sil_wall, "session_wall_s": boot_total,

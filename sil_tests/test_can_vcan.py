@@ -100,7 +100,13 @@ def test_lockstep_matches_in_process_sil_bit_for_bit_with_bus_quantisation(sessi
     q = reference.in_process(P, bench.road, bench.emission, bench.net)
     plain = reference.in_process(P, bench.road, bench.emission)
     assert bus.states.shape == q.states.shape
-    # same generated C, same inputs after the DBC scaling: identical trajectories
+    # the bench link hands the drive its inputs through the plant's linear response over the
+    # cycle (susp_hil.h); the plant checked them against its own integration: rounding only
+    for r in res.values():
+        i_err, v_err = r.prediction_error
+        assert i_err <= 1e-9 and v_err <= 1e-9, (r.scenario.name, i_err, v_err)
+    # same generated C, same inputs after the DBC scaling: identical trajectories (the float
+    # current loop rounds i_meas to single precision, which absorbs the ~1e-15 A above)
     np.testing.assert_array_equal(bus.states, q.states)
     np.testing.assert_array_equal(bus.current, q.current)
     np.testing.assert_array_equal(bus.lower_u, q.lower_u)

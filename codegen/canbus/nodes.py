@@ -19,7 +19,8 @@ from ..errors import UserError
 from .dbc import Network, _env
 from .frames import CFLAGS_STRICT, context, frame_sources
 
-HIL = {"sense_id": 0x300, "sense_len": 32, "actuate_id": 0x301, "actuate_len": 24}
+# bench link (susp_hil.h): IDs, 64-byte CAN FD frames with an 8-byte header
+HIL = {"sense_id": 0x300, "actuate_id": 0x301, "model_id": 0x302, "frame_len": 64, "header_len": 8}
 NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "can_socket.h", "can_socket.c", "susp_hil.h",
                   "susp_ecu_main.c", "susp_drive_main.c")
 PORTABLE = ("susp_can.c", "susp_nodes.c")

@@ -70,6 +70,7 @@ class ScenarioResult:
     applied_mode: np.ndarray
     applied_flags: np.ndarray
     backend: str
+    prediction_error: np.ndarray    # max |drive input - plant| over the run: (A, m/s)
 
 
 def prepare(params, scheme: str, road, workdir: str | Path, *, emission=None, substeps: int = 1,
@@ -212,7 +213,8 @@ def _collect(bench: Bench, sc: Scenario, d: Path, backend: str) -> ScenarioResul
     log = d / "candump.log"
     return ScenarioResult(scenario=sc, sim=sim, ecu=info["ecu"], drive=info["drive"],
                           log=log if log.exists() else None, wall_s=info["wall_s"], rt=rt,
-                          applied_mode=arr["out_mode"], applied_flags=arr["out_flags"], backend=backend)
+                          applied_mode=arr["out_mode"], applied_flags=arr["out_flags"], backend=backend,
+                          prediction_error=arr["prediction_error"])
 
 
 # ---- inside the vcan session ---------------------------------------------------------------------
@@ -318,7 +320,7 @@ def _run_one(spec: dict, r: dict) -> None:
     extra = {k: v for k, v in plant.rt.items()}
     np.savez(d / "plant_out.npz", out_x=plant.out_x, out_u=plant.out_u, out_iref=plant.out_iref,
              out_imeas=plant.out_imeas, out_mode=plant.out_mode, out_flags=plant.out_flags,
-             w=pl["w"], m_sub=pl["m_sub"], **extra)
+             w=pl["w"], m_sub=pl["m_sub"], prediction_error=plant.prediction_error, **extra)
     info = {"ecu": json.loads((d / "ecu.json").read_text()), "drive": json.loads((d / "drive.json").read_text()),
             "exit_codes": codes, "wall_s": wall}
     (d / "info.json").write_text(json.dumps(info))
