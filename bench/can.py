@@ -3,15 +3,18 @@ real-time deadline misses.
 
 Runs (on the host's vcan if it has one, else inside user-mode-linux):
 
-1. ping-pong microbenchmarks in one boot: C <-> C (raw sockets, the baseline), python-can <-> C and
-   raw-socket Python <-> C, 20 000 round trips each: round trips per second, latency percentiles;
+1. microbenchmarks in one boot: the cost of one system call (getppid), and ping-pong round trips
+   C <-> C (raw sockets, the baseline), python-can <-> C and raw-socket Python <-> C, 20 000 each:
+   round trips per second, latency percentiles;
 2. in a second boot: the S1 closed loop in lock-step over 60 s of ISO 8608 class-C road at
-   1 kHz / 10 kHz (target: <= 60 s wall), and in real time at 1 kHz for 10 s (target: < 1 %
-   missed deadlines).
+   1 kHz / 10 kHz (target: <= 60 s wall), without and with candump recording the vehicle bus,
+   and in real time at 1 kHz for 10 s (target: < 1 % missed deadlines);
+3. what the backend allows in real time: the same design sampled at lower rates (``--rt-rates``,
+   default 750 and 500 Hz upper (S1 allows >= 375 Hz), 10x that for the current loop), 5 s each, one boot each.
 
 Ratios are against the C <-> C round trip measured in the same run. Usage::
 
-    python bench/can.py [--duration 60] [--rt-duration 10] [--json FILE]
+    python bench/can.py [--duration 60] [--rt-duration 10] [--rt-rates 750,500] [--json FILE]
 """
 
 from __future__ import annotations
@@ -55,6 +58,9 @@ static int opencan(const char *ifn, unsigned id) {
 static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
 int main(int argc, char **argv) {
     int n = atoi(argv[3]); struct can_frame f; memset(&f, 0, sizeof f); f.can_dlc = 8;
+    if (argv[1][0] == 's') { /* cost of one system call: getppid, mean of each block of 100 calls */
+        for (int i = 0; i < n / 100; i++) { double t0 = now(); for (int j = 0; j < 100; j++) (void)getppid();
+            printf("%.9f\n", (now() - t0) / 100.0); } return 0; }
     if (argv[1][0] == 'e') { int s = opencan(argv[2], 0x100); printf("ready\n"); fflush(stdout);
         for (int i = 0; i < n; i++) { if (read(s, &f, sizeof f) <= 0) return 1; f.can_id = 0x200; write(s, &f, sizeof f); } return 0; }
     int s = opencan(argv[2], 0x200); double *rt = malloc(sizeof(double) * (size_t)n);
@@ -86,6 +92,8 @@ DRIVER = r"""
 import subprocess, sys, os
 ping, py, bus, n, out = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 res = {}
+r = subprocess.run([ping, "s", bus, str(n)], capture_output=True, text=True, timeout=300)
+res["system call (getppid)"] = [float(x) for x in r.stdout.split()]
 for name, client in (("C <-> C", [ping, "p", bus, str(n)]),
                      ("python-can <-> C", [py, out + ".py", "python-can", bus, str(n)]),
                      ("raw-socket Python <-> C", [py, out + ".py", "raw", bus, str(n)])):
@@ -153,13 +161,14 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
         # the lock-step speed without an observer on the bus (candump costs ~40 % under UML);
         # the tests and can-demo run with candump
         res = S.run(bench, [S.Scenario("lockstep", candump=False),
+                            S.Scenario("lockstep_candump", candump=True),
                             S.Scenario("realtime", realtime=True, duration=rt_duration, candump=False)],
-                    timeout=120 + 10 * duration)
+                    timeout=120 + 20 * duration)
         boot_total = time.perf_counter() - t0
         t1 = time.perf_counter()
         sil_q = reference.in_process(p, road, bench.emission, bench.net)
         sil_wall = time.perf_counter() - t1
-        ls, rt = res
+        ls, ls_dump, rt = res
         cycles = int(round(duration * p.sampling.rate_upper))
         n_log = 4 * cycles          # SuspSensor, MotorCommand, SimEcuDone, MotorStatus per cycle
         same = bool((ls.sim.states == sil_q.states).all())
@@ -173,9 +182,24 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
                          "identical_to_quantised_in_process_sil": same,
                          "avg_power_regen_w": mb["avg_power_regen_w"],
                          "in_process_sil_wall_s": sil_wall, "session_wall_s": boot_total,
-                         "target_wall_s": duration},
+                         "target_wall_s": duration, "with_candump_wall_s": ls_dump.wall_s,
+                         "with_candump_identical": bool((ls_dump.sim.states == sil_q.states).all())},
             "realtime": {"duration_s": rt_duration, **report.rt_stats(rt.rt), "target_missed_fraction": 0.01},
         }
+
+
+def realtime_at(rate_upper: float, duration: float) -> dict:
+    """Real-time run of S1 with the upper rate ``rate_upper`` (current loop 10x faster)."""
+    from codegen import road as R
+    from codegen.canbus import report, scenario as S
+    from codegen.params import load, override
+
+    p = override(load(None), "sampling", rate_upper=rate_upper, rate_lower=10 * rate_upper)
+    road = R.iso8608("C", 30.0, duration, 0)
+    with tempfile.TemporaryDirectory(prefix="canbench-") as td:
+        bench = S.prepare(p, "S1", road, td)
+        (rt,) = S.run(bench, [S.Scenario("realtime", realtime=True, candump=False)], timeout=120 + 5 * duration)
+        return {"rate_upper_hz": rate_upper, "duration_s": duration, **report.rt_stats(rt.rt)}
 
 
 def main() -> int:
@@ -183,6 +207,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--rt-duration", type=float, default=10.0)
     ap.add_argument("--pings", type=int, default=20000)
+    ap.add_argument("--rt-rates", default="750,500", help="upper rates (Hz) of the extra real-time runs; '' for none")
     ap.add_argument("--json")
     a = ap.parse_args()
     from codegen.canbus import vcan
@@ -205,13 +230,27 @@ def main() -> int:
           f"{ls['vehicle_frames_per_s']:.0f} vehicle frames/s + {ls['hil_frames_per_s']:.0f} bench-link frames/s; "
           f"bit-identical to the quantised in-process SIL: {ls['identical_to_quantised_in_process_sil']}; "
           f"in-process SIL of the same run {ls['in_process_sil_wall_s']:.1f} s")
+    sc = pp["system call (getppid)"]["p50_us"]
+    per_cycle = 1e6 * ls["wall_s"] / ls["cycles"]
+    print(f"lock-step cost per cycle {per_cycle:.0f} us = {per_cycle / sc:.1f} system-call costs "
+          f"({sc:.1f} us each here) for three processes; with candump recording: "
+          f"{ls['with_candump_wall_s']:.1f} s wall ({ls['with_candump_wall_s'] / ls['wall_s']:.2f}x, "
+          f"bit-identical: {ls['with_candump_identical']})")
     lat = ", ".join(f"p{p} {rt[f'latency_p{p}_us']:.0f} us" for p in (50, 90, 99) if rt.get(f"latency_p{p}_us"))
     print(f"real time 1 kHz for {rt['duration_s']:g} s: {100 * rt['missed_fraction']:.1f} % missed deadlines "
           f"({rt['missed_deadlines']} of {rt['cycles']}; target < 1 %: "
           f"{'met' if rt['missed_fraction'] < 0.01 else 'NOT met'}), sensor->command latency {lat}, "
           f"{rt['schedule_slips']} schedule slips")
+    lower = []
+    for rate in [float(x) for x in a.rt_rates.split(",") if x.strip()]:
+        r = realtime_at(rate, 5.0)
+        lower.append(r)
+        print(f"real time at {rate:g} Hz (current loop {10 * rate:g} Hz) for 5 s: "
+              f"{100 * r['missed_fraction']:.1f} % missed deadlines ({r['missed_deadlines']} of {r['cycles']}), "
+              f"sensor->command latency p50 {r.get('latency_p50_us') or float('nan'):.0f} us, "
+              f"p99 {r.get('latency_p99_us') or float('nan'):.0f} us")
     if a.json:
-        Path(a.json).write_text(json.dumps({"ping_pong": pp, **cl}, indent=1))
+        Path(a.json).write_text(json.dumps({"ping_pong": pp, **cl, "realtime_lower_rates": lower}, indent=1))
     return 0
 
 
