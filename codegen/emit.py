@@ -185,6 +185,8 @@ def float_context(dd, precision: str, target: str) -> dict:
         "max_abs_pole": f"{ver.max_abs_pole:.6f}", "precision": f"{precision} (target {target})",
         "digest": d.params.digest(), "guarantee": g_lines[:-1],
         "ts_upper": f"{dd.ts_upper:g}", "ts_lower": f"{dd.ts_lower:g}",
+        "controller_stable": controller_stability(dd.Ad)["open_loop_stable"],
+        "controller_max_abs_pole": f"{controller_stability(dd.Ad)['max_abs_pole']:.6g}",
     }
     return {
         "h": h, "prefix": prefix, "PREFIX": prefix.upper(), "real": precision, "zero": zero,
@@ -247,6 +249,36 @@ def _mat(M) -> list:
     return [[_round(v) for v in row] for row in np.atleast_2d(np.asarray(M, float))]
 
 
+def controller_stability(Ad) -> dict:
+    """Open-loop stability of the discrete upper controller (manifest ``controller_stability``).
+
+    The controller's state is driven by y alone (the i_ref limit clamps the output, not the
+    state), so a stable controller keeps a bounded state under any saturation; an unstable one
+    (possible: H-infinity output feedback does not ask for a stable controller) is stabilised
+    only through the loop, and while i_ref is saturated its state can grow without bound."""
+    r = float(np.max(np.abs(np.linalg.eigvals(np.asarray(Ad, float))))) if np.size(Ad) else 0.0
+    stable = r < 1.0
+    return {"max_abs_pole": _round(r, 6), "open_loop_stable": stable,
+            "warning": None if stable else (
+                f"the upper controller is open-loop unstable (max |z| of Ad {r:.6g} >= 1): while "
+                f"i_ref is saturated its state can grow without bound; keep i_ref out of saturation "
+                f"or choose a design with a stable controller (e.g. paper mode)")}
+
+
+def warnings(manifest: dict) -> list[str]:
+    """The warnings an emission's manifest carries (controller stability, fixed-point scaling)."""
+    out = []
+    w = manifest.get("controller_stability", {}).get("warning")
+    if w:
+        out.append(w)
+    fx = manifest.get("fixedpoint", {})
+    for key in ("quantization", "checks"):
+        w = fx.get(key, {}).get("warning") if isinstance(fx.get(key), dict) else None
+        if w:
+            out.append(w)
+    return out
+
+
 def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: dict | None = None) -> dict:
     """The manifest of an emission (keys documented in README / issue 4)."""
     d = dd.design
@@ -271,6 +303,7 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
         "controller_units": "SI: y = [stroke m, body velocity m/s] in, force N out",
         "discrete": {"Ad": _mat(dd.Ad), "Bd": _mat(dd.Bd), "Cd": _mat(dd.Cd), "Dd": _mat(dd.Dd)},
         "realization": dd.realization_name,
+        "controller_stability": controller_stability(dd.Ad),
         "conditioning": dd.conditioning,
         "discrete_verification": dd.verification.as_dict(),
         "current_loop": {"Kd": [_round(k) for k in cl.Kd], "kaw_d": _round(cl.kaw_d),

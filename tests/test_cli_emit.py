@@ -131,3 +131,21 @@ def test_cli_via_python_m(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "codegen", "emit", "--scheme", "S1", "--method", "rk4",
                            "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--method" in proc.stderr
+
+
+@pytest.mark.parametrize("scheme,mode", [("S1", "paper"), ("S2", "hinf")])
+def test_emit_flags_an_open_loop_unstable_controller(tmp_path, capsys, scheme, mode):
+    out = tmp_path / "out"
+    assert main(["emit", "--scheme", scheme, "--mode", mode, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    m = json.loads((out / "manifest.json").read_text())
+    # independent of the discrete Ad: Tustin keeps the half-plane, so the continuous controller
+    # poles (from the synthesis verification) decide
+    stable = all(re < 0 for re, _ in m["continuous_verification"]["controller_poles"])
+    assert m["controller_stability"]["open_loop_stable"] is stable
+    assert stable is (scheme == "S1")                        # S2 hinf: a pole at +223 rad/s
+    if stable:
+        assert m["controller_stability"]["warning"] is None and "unstable" not in err
+    else:
+        assert m["controller_stability"]["max_abs_pole"] > 1.0
+        assert "warning: the upper controller is open-loop unstable" in err and err.count("\n") == 1

@@ -42,13 +42,11 @@ def run(args: argparse.Namespace) -> int:
                delay=args.delay, precision=args.precision, target=args.target,
                realization=args.realization, design_envelope=args.design_envelope)
     em.write(args.out, "--out")
-    import json
     import sys
-    fx = json.loads(em.files["manifest.json"]).get("fixedpoint", {})
-    for key in ("quantization", "checks"):
-        warn = fx.get(key, {}).get("warning") if isinstance(fx.get(key), dict) else None
-        if warn:
-            print(f"gen-controller: warning: {warn}", file=sys.stderr)
+
+    from ..emit import warnings
+    for warn in warnings(em.manifest):
+        print(f"gen-controller: warning: {warn}", file=sys.stderr)
     v = em.discrete.verification
     print(f"{args.out}: {em.prefix} ({em.precision}, {em.target}), {len(em.files)} files; "
           f"{em.discrete.method} at {1 / em.discrete.ts_upper:g} Hz, sampled max |z| {v.max_abs_pole:.6f}, "

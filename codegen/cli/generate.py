@@ -30,8 +30,13 @@ def run(args: argparse.Namespace) -> int:
     for scheme in DEFAULT_SCHEMES:
         check_output_dir(out / scheme, "--out")
     emissions = default_emissions(P.load(args.config))  # everything is verified before writing
+    import sys
+
+    from ..emit import warnings
     for scheme, em in emissions.items():
         em.write(out / scheme, "--out")
+        for warn in warnings(em.manifest):
+            print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
         v = em.discrete.verification
         print(f"{out / scheme}: {em.prefix} ({em.precision}), {len(em.files)} files, sampled max |z| "
               f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
