@@ -365,10 +365,12 @@ def _round_current_loop(cl):
 def discrete_design(params, scheme: str, *, mode: str | None = None, method: str | None = None,
                     rate_upper: float | None = None, rate_lower: float | None = None,
                     prewarp_hz: float | None = None, delay: bool | None = None,
-                    realization: str = "modal", design_envelope: bool = False):
+                    realization: str = "modal", design_envelope: bool = False, design=None):
     """Params + options -> verified :class:`~codegen.discretize.DiscreteDesign` (as emitted).
 
     Options override ``params.sampling``; errors name the CLI option (``--rate-upper`` ...).
+    ``design``: a :class:`~codegen.synthesis.Design` to discretize instead of a fresh synthesis
+    (e.g. :func:`recorded_designs`); it must be for these params (without the overrides).
     """
     from . import params as P
     from .discretize import METHODS, InputRanges, discretize
@@ -389,7 +391,10 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
         changes["delay"] = bool(delay)
     if changes:
         params = P.override(params, "sampling", **changes)
-    design = synthesize_cached(params, scheme, mode, design_envelope)
+    if design is None:
+        design = synthesize_cached(params, scheme, mode, design_envelope)
+    elif changes:
+        design = replace(design, params=params)
     dd = discretize(design, realization=realization,
                     upper_field="--rate-upper" if rate_upper is not None else "sampling.rate_upper",
                     lower_field="--rate-lower" if rate_lower is not None else "sampling.rate_lower")
@@ -402,7 +407,8 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
 def build(params, scheme: str, *, mode: str | None = None, method: str | None = None,
           rate_upper: float | None = None, rate_lower: float | None = None,
           prewarp_hz: float | None = None, delay: bool | None = None, precision: str = "float",
-          target: str = "host", realization: str = "modal", design_envelope: bool = False) -> Emission:
+          target: str = "host", realization: str = "modal", design_envelope: bool = False,
+          design=None) -> Emission:
     """Design, discretize, verify and render one scheme.
 
     Parameters
@@ -415,6 +421,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
     target : "host", "cortex-m4f" or "cortex-m0".
     realization : "modal" (default), "schur" or "direct" (:mod:`codegen.realize`).
     design_envelope : rigorous mode: design for the guaranteed envelope (see ``synthesize``).
+    design : a verified Design to use instead of synthesizing (see :func:`discrete_design`).
 
     Returns
     -------
@@ -431,7 +438,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
         raise ConfigError("--target", target, "allowed one of " + ", ".join(TARGETS))
     dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
                          rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
-                         realization=realization, design_envelope=design_envelope)
+                         realization=realization, design_envelope=design_envelope, design=design)
     extra: dict = {}
     if precision in ("float", "double"):
         files = render_float(dd, precision, target)
@@ -470,11 +477,56 @@ def params_digest(dd) -> str:
     return dd.design.params.digest()
 
 
-def default_emissions(params=None) -> dict[str, Emission]:
-    """The designs of ``generated/``: S1, S2, S3 on ``params`` (default: the paper's), paper mode, float."""
+def recorded_designs(root: str | Path, params) -> dict:
+    """The designs recorded in ``root/S*/manifest.json`` that are valid for ``params``.
+
+    A manifest counts when it is this generator's, paper mode, float, and its ``inputs_sha256`` is
+    ``params.digest()``; its ``controller`` (10 significant digits) and ``gamma`` are verified again
+    (:func:`codegen.synthesis.from_controller`). Returns {scheme: Design}; schemes without a valid
+    record are left out (they are synthesized afresh).
+    """
+    from .synthesis import StateSpace, from_controller
+    out = {}
+    for scheme in DEFAULT_SCHEMES:
+        path = Path(root) / scheme / "manifest.json"
+        try:
+            m = json.loads(path.read_text())
+            ok = (m.get("inputs_sha256") == params.digest() and m.get("mode") == "paper"
+                  and m.get("scheme") == scheme and m.get("precision") == "float")
+            if not ok:
+                continue
+            k = m["controller"]
+            ctrl = StateSpace(*(np.array(k[n], float) for n in "ABCD"))
+            gamma = float(m["gamma"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        out[scheme] = from_controller(params, scheme, "paper", ctrl, gamma, f"{scheme}/manifest.json")
+    return out
+
+
+def default_emissions(params=None, recorded: str | Path | None = None) -> dict[str, Emission]:
+    """The designs of ``generated/``: S1, S2, S3 on ``params`` (default: the paper's), paper mode, float.
+
+    ``recorded``: a folder laid out like ``generated/``; the designs recorded there
+    (:func:`recorded_designs`) are rendered instead of synthesized afresh, so that the same
+    folder regenerates byte-identically on any machine (the LMI optimum's controller is not
+    unique to 10 digits across BLAS kernels and solver releases; its gamma is)."""
     from . import params as P
     params = params if params is not None else P.load(None)
-    return {s: build(params, s, mode="paper", precision="float") for s in DEFAULT_SCHEMES}
+    designs = recorded_designs(recorded, params) if recorded is not None else {}
+    return {s: build(params, s, mode="paper", precision="float",
+                     design=designs.get(s) or recordable_design(params, s)) for s in DEFAULT_SCHEMES}
+
+
+def recordable_design(params, scheme: str):
+    """A fresh paper-mode synthesis as the manifest records it: controller to 10 significant
+    digits, gamma to 6, verified again. Rendering from it makes a written folder a fixed point:
+    its manifest holds exactly the design its code was rendered from."""
+    from .synthesis import StateSpace, from_controller, synthesize_cached
+    d = synthesize_cached(params, scheme, "paper")
+    ctrl = StateSpace(*(np.array(_mat(getattr(d.controller, n))) for n in "ABCD"))
+    return from_controller(params, scheme, "paper", ctrl, _round(d.gamma, 6), "a fresh synthesis",
+                           solver={**d.solver, "name": d.solver.get("name", "synthesized")})
 
 
 def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:

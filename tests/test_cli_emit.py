@@ -23,10 +23,41 @@ def _snapshot(d: Path) -> dict:
 
 
 def test_generated_is_up_to_date():
-    """generated/ equals a fresh generation (fails when templates or designs change without
-    regenerating: run `gen-controller`)."""
-    diffs = diff_tree(ROOT / "generated", tree_files(default_emissions()))
+    """generated/ equals what the code renders from the designs recorded in it (fails when
+    templates, discretization or emission change without regenerating: run `gen-controller`)."""
+    ems = default_emissions(recorded=ROOT / "generated")
+    assert all(em.discrete.design.solver["name"] == "recorded" for em in ems.values())
+    diffs = diff_tree(ROOT / "generated", tree_files(ems))
     assert not diffs, f"generated/ is stale ({len(diffs)} differences, e.g. {diffs[:3]}): run gen-controller"
+
+
+def test_recorded_designs_match_a_fresh_synthesis():
+    """The synthesis side of staleness: a fresh LMI solution reaches each recorded gamma, and its
+    verified closed-loop norm (computed from the controller) agrees with the recorded one's."""
+    from codegen.emit import recorded_designs
+    from codegen.synthesis import synthesize_cached
+    params = P.load(None)
+    rec = recorded_designs(ROOT / "generated", params)
+    assert sorted(rec) == ["S1", "S2", "S3"]
+    for s, d in rec.items():
+        fresh = synthesize_cached(params, s, "paper")
+        assert abs(fresh.gamma - d.gamma) <= 1e-5 * d.gamma, (s, fresh.gamma, d.gamma)
+        hf, hr = fresh.verification.hinf_norm, d.verification.hinf_norm
+        assert abs(hf - hr) <= 1e-4 * hr and hr <= d.gamma * (1 + params.design.hinf_tolerance), (s, hf, hr)
+
+
+def test_check_passes_with_another_blas_kernel():
+    """Byte-reproducible across machines: with OpenBLAS forced to another CPU kernel (which
+    moves the LMI optimum's controller by 1e-4, S3's by ~50 %), `check` still passes."""
+    import platform
+    kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
+    assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"
+    exe = shutil.which("gen-controller")
+    assert exe, "gen-controller not on PATH: pip install -e ."
+    env = {**__import__("os").environ, "OPENBLAS_CORETYPE": kernel}
+    proc = subprocess.run([exe, "check", "--dir", str(ROOT / "generated")], capture_output=True, text=True,
+                          env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_check_command(tmp_path, monkeypatch, capsys):
@@ -43,13 +74,26 @@ def test_check_command(tmp_path, monkeypatch, capsys):
     assert "\n" not in err and "changed S2/regen_s2_upper.c" in err and "extra S1/stray.txt" in err
 
 
-def test_no_argument_writes_the_default_designs(tmp_path, monkeypatch):
+def test_no_argument_writes_the_default_designs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main([]) == 0
+    assert main([]) == 0                           # empty folder: a fresh synthesis
+    assert "synthesized" in capsys.readouterr().out
     assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == ["S1", "S2", "S3"]
-    assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
     m = json.loads((tmp_path / "generated" / "S3" / "manifest.json").read_text())
     assert (m["scheme"], m["mode"], m["precision"]) == ("S3", "paper", "float")
+    # what was written is a fixed point: its recorded designs re-render it byte for byte
+    first = _snapshot(tmp_path / "generated")
+    assert main([]) == 0
+    assert "recorded design" in capsys.readouterr().out
+    assert _snapshot(tmp_path / "generated") == first
+    assert main(["check"]) == 0
+
+
+def test_regenerating_the_committed_folder_is_byte_identical(tmp_path, monkeypatch):
+    shutil.copytree(ROOT / "generated", tmp_path / "generated")
+    monkeypatch.chdir(tmp_path)
+    assert main([]) == 0
+    assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
 
 
 def test_console_script_runs(tmp_path):

@@ -1,6 +1,15 @@
-"""`gen-controller check`: regenerate the default designs in memory and compare with generated/.
+"""`gen-controller check`: is generated/ what the current code makes of the built-in default?
 
-Exit 0 if every file is byte-identical, 1 (with a one-line summary) if anything differs.
+Two questions, both must hold:
+
+1. rendering: the designs recorded in the folder's manifests, verified again, regenerate every
+   file byte for byte (templates, discretization and emission unchanged);
+2. synthesis: a fresh LMI solution for each scheme reaches the recorded gamma (relative 1e-5) and
+   its verified closed-loop H-infinity norm agrees with the recorded design's (relative 1e-4).
+   The controllers themselves are not compared: the optimum is unique in gamma, not in the
+   controller (another BLAS kernel or solver release moves it).
+
+Exit 0 if both hold, 1 (with a one-line summary) if not.
 """
 
 from __future__ import annotations
@@ -10,9 +19,12 @@ import sys
 
 from . import add_config_argument
 
+GAMMA_RTOL = 1e-5
+NORM_RTOL = 1e-4
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check", help="exit 1 if generated/ differs from a fresh generation")
+    p = sub.add_parser("check", help="exit 1 if generated/ differs from what the code generates")
     p.add_argument("--dir", default="generated", metavar="DIR", help="folder to check (default ./generated)")
     add_config_argument(p)
     p.set_defaults(func=run)
@@ -20,13 +32,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
-    from ..emit import default_emissions, diff_tree, tree_files
+    from ..emit import DEFAULT_SCHEMES, default_emissions, diff_tree, tree_files
+    from ..synthesis import synthesize_cached
 
-    diffs = diff_tree(args.dir, tree_files(default_emissions(P.load(args.config))))
+    params = P.load(args.config)
+    emissions = default_emissions(params, recorded=args.dir)
+    diffs = diff_tree(args.dir, tree_files(emissions))
+    missing = [s for s in DEFAULT_SCHEMES if emissions[s].discrete.design.solver.get("name") != "recorded"]
+    if missing:
+        diffs = [f"no valid recorded design for {s}" for s in missing] + diffs
+    for s in DEFAULT_SCHEMES:
+        rec = emissions[s].discrete.design
+        fresh = synthesize_cached(params, s, "paper")
+        dg = abs(fresh.gamma - rec.gamma) / rec.gamma
+        dn = abs(fresh.verification.hinf_norm - rec.verification.hinf_norm) / rec.verification.hinf_norm
+        if dg > GAMMA_RTOL or dn > NORM_RTOL:
+            diffs.append(f"{s}: a fresh synthesis gives gamma {fresh.gamma:.7g} (recorded {rec.gamma:.7g}), "
+                         f"verified H-inf {fresh.verification.hinf_norm:.7g} (recorded "
+                         f"{rec.verification.hinf_norm:.7g}); run `gen-controller --resynthesize`")
     if diffs:
         more = f" (+{len(diffs) - 3} more)" if len(diffs) > 3 else ""
         print(f"gen-controller check: {args.dir} is stale: {len(diffs)} difference(s): "
               f"{'; '.join(diffs[:3])}{more}; run `gen-controller` to regenerate", file=sys.stderr)
         return 1
-    print(f"{args.dir}: up to date")
+    print(f"{args.dir}: up to date (recorded designs re-render byte for byte; a fresh synthesis "
+          f"reaches the recorded gamma)")
     return 0

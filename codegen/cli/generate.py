@@ -2,6 +2,11 @@
 
 S1, S2 and S3 on the built-in (paper) parameters, paper mode, float, one folder each under ``--out``
 (default ./generated). Each folder is replaced atomically.
+
+A folder whose manifest records a design for the same inputs is regenerated from that recorded
+controller (verified again), not from a fresh synthesis: the LMI optimum's gamma is unique, its
+controller is not (another BLAS kernel or solver release moves it), and the recorded design is what
+makes the output byte-reproducible on any machine. ``--resynthesize`` solves the LMIs afresh.
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ from . import add_config_argument
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="write S1, S2, S3 (paper mode, float) to ./generated (the default)")
     p.add_argument("--out", default="generated", metavar="DIR", help="output folder (default ./generated)")
+    p.add_argument("--resynthesize", action="store_true",
+                   help="solve the LMIs afresh instead of using the designs recorded in --out")
     add_config_argument(p)
     p.set_defaults(func=run)
 
@@ -29,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     for scheme in DEFAULT_SCHEMES:
         check_output_dir(out / scheme, "--out")
-    emissions = default_emissions(P.load(args.config))  # everything is verified before writing
+    params = P.load(args.config)
+    recorded = None if getattr(args, "resynthesize", False) else out
+    emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
     import sys
 
     from ..emit import warnings
@@ -38,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         for warn in warnings(em.manifest):
             print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
         v = em.discrete.verification
-        print(f"{out / scheme}: {em.prefix} ({em.precision}), {len(em.files)} files, sampled max |z| "
+        src = "recorded design" if em.discrete.design.solver.get("name") == "recorded" else "synthesized"
+        print(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
               f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
     return 0

@@ -187,8 +187,17 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         raise InfeasibleDesign(f"{scheme} {mode}: LMIs infeasible (solver status {status}); relax "
                                "design.pole_region or the limits", result)
     ctrl, cond = recover(sol, sp)
+    ver = _verified(params, scheme, mode, p, ctrl, rho, float(sol.gamma), cond)
+    return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(sol.gamma), controller=ctrl,
+                  verification=ver, current_loop=design_current_loop(params),
+                  solver=_solver_info(sol), split_condition=cond, envelope=env, notes=tuple(notes))
+
+
+def _verified(params: Params, scheme: str, mode: str, p: Plant, ctrl: StateSpace, rho: float,
+              gamma: float, cond: float) -> Verification:
+    """Verification of a controller from its closed loop; VerificationError if it falls short."""
+    ds = params.design
     ver = verify(p, ctrl, rho)
-    gamma = float(sol.gamma)
     if not ver.stable:
         raise VerificationError(f"{scheme} {mode}: recovered closed loop is unstable "
                                 f"(max Re = {np.max(ver.closed_loop_poles.real):.3g}); cond(I-XY) = {cond:.3g}")
@@ -198,9 +207,30 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
     if mode == "rigorous" and np.max(ver.peak_bounds) > 1 + 1e-6:
         raise VerificationError(f"{scheme} rigorous: verified peak bound {np.max(ver.peak_bounds):.6g} "
                                 f"exceeds 1 at rho = {rho:.4g}")
-    return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=gamma, controller=ctrl,
+    return ver
+
+
+def from_controller(params: Params, scheme: str, mode: str, controller: StateSpace, gamma: float,
+                    source: str, solver: dict | None = None) -> Design:
+    """A Design from a recorded controller (e.g. the ``controller`` of a committed manifest).
+
+    The controller is verified exactly like a fresh one (closed-loop stability, H-infinity norm
+    <= gamma within ``design.hinf_tolerance``, rigorous peaks), from its own closed loop; ``gamma``
+    is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in the
+    controller (another BLAS kernel or solver release moves it, S3's by a factor ~1.5), so a
+    recorded design is what makes generated code byte-reproducible across machines.
+    """
+    if scheme not in SCHEMES:
+        raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEMES))
+    if mode not in MODES:
+        raise ConfigError("--mode", mode, "allowed one of " + ", ".join(MODES))
+    p = plant(params, scheme)
+    rho = params.rho
+    ver = _verified(params, scheme, mode, p, controller, rho, float(gamma), float("nan"))
+    return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(gamma), controller=controller,
                   verification=ver, current_loop=design_current_loop(params),
-                  solver=_solver_info(sol), split_condition=cond, envelope=env, notes=tuple(notes))
+                  solver=solver or {"name": "recorded", "source": source}, split_condition=float("nan"),
+                  notes=(MODE_GUARANTEES[mode], f"controller from {source}, verified again"))
 
 
 @functools.lru_cache(maxsize=64)
