@@ -48,7 +48,7 @@ def test_recorded_designs_match_a_fresh_synthesis():
 
 def test_check_passes_with_another_blas_kernel():
     """Byte-reproducible across machines: with OpenBLAS forced to another CPU kernel (which
-    moves the LMI optimum's controller by 1e-4, S3's by ~50 %), `check` still passes."""
+    moves the LMI optimum's controller by 1e-4, S3's by 20-40 %), `check` still passes."""
     import platform
     kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
     assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"

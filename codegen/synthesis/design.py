@@ -217,7 +217,7 @@ def from_controller(params: Params, scheme: str, mode: str, controller: StateSpa
     The controller is verified exactly like a fresh one (closed-loop stability, H-infinity norm
     <= gamma within ``design.hinf_tolerance``, rigorous peaks), from its own closed loop; ``gamma``
     is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in the
-    controller (another BLAS kernel or solver release moves it, S3's by a factor ~1.5), so a
+    controller (another BLAS kernel or solver release moves it, S3's by 20-40 %), so a
     recorded design is what makes generated code byte-reproducible across machines.
     """
     if scheme not in SCHEMES:
