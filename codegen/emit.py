@@ -390,7 +390,17 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
     if delay is not None:
         changes["delay"] = bool(delay)
     if changes:
-        params = P.override(params, "sampling", **changes)
+        try:
+            params = P.override(params, "sampling", **changes)
+        except ConfigError as e:
+            # a cross-field rule broken by an option: name the option the user typed
+            option = {"sampling.rate_upper": ("rate_upper", "--rate-upper"),
+                      "sampling.rate_lower": ("rate_lower", "--rate-lower"),
+                      "sampling.prewarp_hz": ("prewarp_hz", "--prewarp")}.get(e.field)
+            if option is not None and option[0] in changes:
+                raise ConfigError(option[1], e.value, e.allowed.replace("sampling.rate_upper", "--rate-upper")
+                                  if "rate_upper" in changes else e.allowed) from None
+            raise
     if design is None:
         design = synthesize_cached(params, scheme, mode, design_envelope)
     elif changes:

@@ -132,7 +132,10 @@ def _existing(tmp_path) -> Path:
     (["--rate-upper", "-100"], "--rate-upper"),
     (["--rate-upper", "nan"], "--rate-upper"),
     (["--rate-upper", "250", "--rate-lower", "10000"], "--rate-upper"),  # < 2 x fastest pole (~187 Hz)
-    (["--rate-lower", "200"], "sampling.rate_lower"),                   # below the upper rate
+    (["--rate-lower", "200"], "--rate-lower = 200.0"),                  # below the upper rate
+    (["--rate-upper", "2000", "--rate-lower", "1000"], "--rate-lower = 1000.0: allowed >= --rate-upper"),
+    (["--rate-lower", "15500"], "--rate-lower = 15500.0"),              # not a multiple of the upper rate
+    (["--prewarp", "600"], "--prewarp = 600.0"),                        # above the upper Nyquist rate
     (["--precision", "quad"], "--precision"),
     (["--scheme", "S9"], "--scheme"),
 ])
