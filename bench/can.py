@@ -183,7 +183,9 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
                          "avg_power_regen_w": mb["avg_power_regen_w"],
                          "in_process_sil_wall_s": sil_wall, "session_wall_s": boot_total,
                          "target_wall_s": duration, "with_candump_wall_s": ls_dump.wall_s,
-                         "with_candump_identical": bool((ls_dump.sim.states == sil_q.states).all())},
+                         "with_candump_identical": bool((ls_dump.sim.states == sil_q.states).all()),
+                         "with_candump_log_frames": sum(1 for _ in open(ls_dump.log)) if ls_dump.log else 0,
+                         "expected_log_frames": n_log},
             "realtime": {"duration_s": rt_duration, **report.rt_stats(rt.rt), "target_missed_fraction": 0.01},
         }
 
@@ -235,7 +237,8 @@ def main() -> int:
     print(f"lock-step cost per cycle {per_cycle:.0f} us = {per_cycle / sc:.1f} system-call costs "
           f"({sc:.1f} us each here) for three processes; with candump recording: "
           f"{ls['with_candump_wall_s']:.1f} s wall ({ls['with_candump_wall_s'] / ls['wall_s']:.2f}x, "
-          f"bit-identical: {ls['with_candump_identical']})")
+          f"bit-identical: {ls['with_candump_identical']}, log {ls['with_candump_log_frames']} of "
+          f"{ls['expected_log_frames']} frames)")
     lat = ", ".join(f"p{p} {rt[f'latency_p{p}_us']:.0f} us" for p in (50, 90, 99) if rt.get(f"latency_p{p}_us"))
     print(f"real time 1 kHz for {rt['duration_s']:g} s: {100 * rt['missed_fraction']:.1f} % missed deadlines "
           f"({rt['missed_deadlines']} of {rt['cycles']}; target < 1 %: "

@@ -175,10 +175,10 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
     cycle = 1.0 / params.sampling.rate_upper
     i_max = params.i_max
     u_sup = params.motor.supply_voltage
-    # body velocity: no configured limit; 4x the peak road velocity of the design bump, >= 1 m/s
-    b = params.bump
-    v_road_peak = math.pi * b.height * params.bump_speed / b.length
-    v_span = max(1.0, 4.0 * v_road_peak)
+    # body velocity: the upper controller's plausibility range, so that every value the bus can
+    # carry is one the controller accepts and every plausible value is carried unsaturated
+    from ..discretize import InputRanges
+    v_span = InputRanges.for_params(params).body_velocity
     modes = {v: k for k, v in MODES.items()}
     e2e = (SignalSpec("Crc", 0, 8, comment="E2E profile 1 CRC-8 SAE J1850 over data ID and bytes 1..n-1"),
            SignalSpec("AliveCounter", 8, 4, comment="E2E profile 1 alive counter 0..14"))
