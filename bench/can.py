@@ -185,7 +185,7 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
                          "target_wall_s": duration, "with_candump_wall_s": ls_dump.wall_s,
                          "with_candump_identical": bool((ls_dump.sim.states == sil_q.states).all()),
                          "with_candump_log_frames": sum(1 for _ in open(ls_dump.log)) if ls_dump.log else 0,
-                         "expected_log_frames": n_log},
+                         "expected_log_frames": n_log + 1},    # + SimEnd
             "realtime": {"duration_s": rt_duration, **report.rt_stats(rt.rt), "target_missed_fraction": 0.01},
         }
 
