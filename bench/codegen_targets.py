@@ -6,7 +6,8 @@ runs the step N times over the PIL input sequence (bump, class-C road); QEMU cou
 guest instruction (``-icount shift=0 -singlestep -d exec,nochain``: one logged block per
 instruction -- exact and repeatable). Instructions per step *including the call* = slope between two
 loop lengths minus the slope of the same loop without the call (baseline of the same run). The
-host column is valgrind callgrind's Ir per step, measured the same way (slope minus baseline).
+host column is valgrind callgrind's Ir per step of the host emission, measured the same way
+(slope minus baseline).
 
 Printed next to each count: the number of multiply-accumulates of the upper step (non-zero
 coefficients), instructions per MAC, the ratio to the M4F float upper step of the same run, the
@@ -43,10 +44,12 @@ BLOCKS = ("upper", "current")
 N_SHORT = 10
 
 
-def sources(kind: str, dd, seq):
-    """(files, sources, core sources, prefix, upper MAC count) of the PIL program for a kind."""
+def sources(kind: str, dd, seq, target: str):
+    """(files, sources, core sources, prefix, upper MAC count) of the PIL program for a kind, as
+    emitted for ``target`` ("host", "cortex-m4f", "cortex-m0"; float emissions differ per target:
+    explicit fmaf chains on the M4F only)."""
     if kind == "float":
-        em = ebuild(P.load(None), "S1", precision="float", target="cortex-m4f")
+        em = ebuild(P.load(None), "S1", precision="float", target=target)
         ins = pil.float_inputs(seq, em.discrete.ranges)
         f = {k: v for k, v in em.files.items() if k.endswith((".c", ".h"))}
         f.update({"pil.c": pil.pil_program(), "pil_config.h": pil.pil_config(pil.float_api(em.prefix)),
@@ -123,9 +126,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as td:
         work = Path(td)
         for kind in KINDS:
-            f, srcs, core, prefix, macs = sources(kind, dd, seq)
+            f, srcs, core, prefix, macs = sources(kind, dd, seq, "host")
             host = {b: callgrind_per_step(f, srcs, b, n_long, work / kind) for b in BLOCKS}
             for target in TARGETS:
+                f, srcs, core, prefix, macs = sources(kind, dd, seq, target)
                 w = work / kind / target
                 steps = {b: qemu_per_step(target, f, srcs, b, n_long, w) for b in BLOCKS}
                 img = build.cross_build(target, f, srcs, w / "size", defines=("PIL_BENCH_UPPER=1",))
