@@ -52,8 +52,8 @@ from .synthesis.recover import StateSpace
 METHODS = ("tustin", "zoh")
 
 # Sensor plausibility ranges: an input outside them is treated as a sensor fault (safe output).
+# defaults of the plausibility ranges (params.sensors overrides each)
 STROKE_RANGE_FACTOR = 2.0     # |stroke| <= 2 hmax: beyond the bump stops cannot be physical
-BODY_VELOCITY_RANGE = 5.0     # m/s: ten times the peak road velocity of the paper's bump
 CURRENT_RANGE_FACTOR = 2.0    # |i_meas| <= 2 x the motor's peak current (max/rated torque x rated I)
 BUMP_SUBSTEPS = 8             # plant sub-steps per upper sample in the bump comparison
 BUMP_SETTLE_S = 1.5           # simulated time after the bump (s)
@@ -310,10 +310,11 @@ class InputRanges:
 
     @classmethod
     def for_params(cls, params) -> "InputRanges":
-        m = params.motor
+        m, s = params.motor, params.sensors
         peak_current = m.rated_current * m.max_torque / m.rated_torque
-        return cls(stroke=STROKE_RANGE_FACTOR * params.limits.hmax, body_velocity=BODY_VELOCITY_RANGE,
-                   current=CURRENT_RANGE_FACTOR * peak_current)
+        stroke = s.stroke_range if s.stroke_range is not None else STROKE_RANGE_FACTOR * params.limits.hmax
+        current = s.current_range if s.current_range is not None else CURRENT_RANGE_FACTOR * peak_current
+        return cls(stroke=stroke, body_velocity=s.body_velocity_range, current=current)
 
 
 @dataclass(frozen=True)

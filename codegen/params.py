@@ -158,6 +158,19 @@ class Road:
 
 
 @dataclass(frozen=True)
+class Sensors:
+    """Plausibility ranges of the controller's inputs: a reading beyond them (or NaN/Inf) makes the
+    generated step return its safe output (0 A, 0 V) and set a fault status."""
+
+    stroke_range: float | None = field(default=None, metadata=_optnum(
+        1e-4, 10.0, "m", doc="|stroke| limit; default 2 x limits.hmax (beyond the bump stops is not physical)"))
+    body_velocity_range: float = field(default=5.0, metadata=_num(
+        0.01, 100.0, "m/s", lo_open=True, doc="|body velocity| limit (10x the paper bump's peak road velocity)"))
+    current_range: float | None = field(default=None, metadata=_optnum(
+        0.01, 1e5, "A", doc="|measured current| limit; default 2 x the motor's peak current"))
+
+
+@dataclass(frozen=True)
 class Params:
     """Everything a design depends on. Immutable; build variants with :func:`dataclasses.replace`."""
 
@@ -169,6 +182,7 @@ class Params:
     current_loop: CurrentLoop = field(default_factory=CurrentLoop)
     sampling: Sampling = field(default_factory=Sampling)
     road: Road = field(default_factory=Road)
+    sensors: Sensors = field(default_factory=Sensors)
 
     # ---- derived quantities (SI) -------------------------------------------------------------
     @property

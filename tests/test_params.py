@@ -46,6 +46,9 @@ def test_toml_overrides_a_subset(tmp_path):
     ("[road]\nseed = 1.5\n", "road.seed"),
     ("[sampling]\ndelay = 1\n", "sampling.delay"),
     ("vehicle = 3\n", "vehicle"),
+    ("[sensors]\nbody_velocity_range = -1\n", "sensors.body_velocity_range"),
+    ("[sensors]\nstroke_range = 0\n", "sensors.stroke_range"),
+    ("[sensors]\ncurrent_range = \"big\"\n", "sensors.current_range"),
 ])
 def test_bad_field_is_named_with_value_and_range(tmp_path, text, field):
     f = tmp_path / "bad.toml"
@@ -81,3 +84,33 @@ def test_shipped_example_config_loads():
     from pathlib import Path
     p = P.load(Path(__file__).resolve().parent.parent / "examples" / "heavier_car.toml")
     assert p.vehicle.ms == 420.0 and p.sampling.rate_upper == 2000.0 and p.vehicle.mu == 40.0
+
+
+def test_sensor_plausibility_ranges_reach_the_c_and_the_dbc(tmp_path):
+    """params.sensors: defaults (2 hmax, 5 m/s, 2 x peak motor current) and an override that
+    changes the emitted range constants and the DBC's signal ranges."""
+    import cantools
+
+    from codegen.canbus import dbc
+    from codegen.discretize import InputRanges
+    from codegen.emit import build
+
+    d = P.load(None)
+    r = InputRanges.for_params(d)
+    m = d.motor
+    assert (r.stroke, r.body_velocity) == (2 * d.limits.hmax, 5.0)
+    assert r.current == pytest.approx(2 * m.rated_current * m.max_torque / m.rated_torque)
+    f = tmp_path / "s.toml"
+    f.write_text("[sensors]\nstroke_range = 0.12\nbody_velocity_range = 1.5\ncurrent_range = 300\n")
+    q = P.load(f)
+    assert q.digest() != d.digest()
+    em = build(q, "S1")
+    man = em.manifest["limits"]
+    assert (man["stroke_range_m"], man["body_velocity_range_m_s"], man["current_range_A"]) == (0.12, 1.5, 300.0)
+    upper = em.files["regen_s1_upper.c"].decode()
+    import re
+    lit = lambda name: float(re.search(rf"#define {name} +([-0-9.e]+)f", upper).group(1))  # noqa: E731
+    assert lit("VEL_RANGE") == 1.5 and abs(lit("STROKE_RANGE") - 0.12) < 1e-8
+    db = cantools.database.load_string(dbc.dbc_text(dbc.network(q)), database_format="dbc")
+    sig = db.get_message_by_name("SuspSensor").get_signal_by_name("BodyVelocity")
+    assert sig.maximum >= 1.5 and sig.minimum <= -1.5 and sig.scale * 32767 < 5.0   # finer than the default

@@ -16,8 +16,8 @@ MotorStatus       0x121   MOTOR_DRIVE        measured current (A), bus voltage (
 Every frame carries AUTOSAR E2E profile 1 protection (:mod:`.e2e`): CRC in byte 0, alive counter
 in the low nibble of byte 1, a per-frame 16-bit data ID (DBC attribute ``E2E_DataID``).
 
-Signal ranges follow the configured limits: stroke +/- ``stroke_span`` x hmax (the sensor sees the
-bump-stop region), current reference exactly +/- i_max = umax / phi (the encoder saturates to it),
+Signal ranges follow the configured limits: stroke and body velocity the controller's plausibility
+ranges (``params.sensors``; stroke 2 x hmax by default, or ``stroke_span`` x hmax), current reference exactly +/- i_max = umax / phi (the encoder saturates to it),
 measured current +/- 2 i_max, voltage 0 .. 1.25 x supply, electrical power +/- 1.5 x supply x 2 i_max.
 Each 16-bit signal gets the smallest "nice" factor (1, 2, 2.5 or 5 x 10^k) that covers its range;
 the factor is the quantisation step of the bus (see :func:`quantisation`).
@@ -123,7 +123,7 @@ class Network:
     sensor_hold_cycles: int = 3
     recover_cycles: int = 3
     max_delta_counter: int = 3
-    stroke_span: float = 2.0
+    stroke_span: float | None = None
     digest: str = ""
 
     def message(self, name: str) -> MessageSpec:
@@ -162,7 +162,7 @@ def _flag(name: str, bit: int, comment: str) -> SignalSpec:
 
 
 def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: int = 3,
-            recover_cycles: int = 3, max_delta_counter: int = 3, stroke_span: float = 2.0) -> Network:
+            recover_cycles: int = 3, max_delta_counter: int = 3, stroke_span: float | None = None) -> Network:
     """The vehicle network for ``params`` (rates from ``sampling``, ranges from ``limits``/``motor``)."""
     for name, v, lo, hi in (("cmd_timeout_cycles", cmd_timeout_cycles, 1, 250),
                             ("sensor_hold_cycles", sensor_hold_cycles, 0, 250),
@@ -170,21 +170,24 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
                             ("max_delta_counter", max_delta_counter, 1, 14)):
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
             raise ConfigError(name, v, f"allowed an integer in [{lo}, {hi}]")
-    if not 1.0 <= stroke_span <= 10.0:
+    if stroke_span is not None and not 1.0 <= stroke_span <= 10.0:
         raise ConfigError("stroke_span", stroke_span, "allowed [1, 10] x hmax")
     cycle = 1.0 / params.sampling.rate_upper
     i_max = params.i_max
     u_sup = params.motor.supply_voltage
-    # body velocity: the upper controller's plausibility range, so that every value the bus can
-    # carry is one the controller accepts and every plausible value is carried unsaturated
+    # stroke and body velocity: the upper controller's plausibility ranges (params.sensors), so
+    # that every value the bus can carry is one the controller accepts and every plausible value
+    # is carried unsaturated
     from ..discretize import InputRanges
-    v_span = InputRanges.for_params(params).body_velocity
+    ranges = InputRanges.for_params(params)
+    v_span = ranges.body_velocity
+    s_span = ranges.stroke if stroke_span is None else stroke_span * params.limits.hmax
     modes = {v: k for k, v in MODES.items()}
     e2e = (SignalSpec("Crc", 0, 8, comment="E2E profile 1 CRC-8 SAE J1850 over data ID and bytes 1..n-1"),
            SignalSpec("AliveCounter", 8, 4, comment="E2E profile 1 alive counter 0..14"))
     sensor = MessageSpec(
         "SuspSensor", 0x101, 6, "SENSOR", ("SUSP_ECU",), e2e + (
-            _s16("Stroke", 16, stroke_span * params.limits.hmax, "m", "suspension stroke xs - xu"),
+            _s16("Stroke", 16, s_span, "m", "suspension stroke xs - xu"),
             _s16("BodyVelocity", 32, v_span, "m/s", "sprung-mass velocity dxs"),
         ), cycle, 0x0A01, "Suspension sensors, sampled at the start of each control cycle")
     command = MessageSpec(

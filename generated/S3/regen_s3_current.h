@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 4.02; sampled closed loop max |z| = 0.997999
  * Precision : float (target host)
- * Inputs    : sha256 2c6dd53c296499a647d70db3468bf150a34274c4a843a6aa2dcc2514f597e0cf
+ * Inputs    : sha256 b52bb65b44e4893c040cec7a4dcab043ceb8ee01aecfd612b53def6933cfb194
  *
  * Guarantee (paper mode): heuristic (NOTES 5): gamma^2 on the w block of the bounded-real LMI
  * and the lumped peak LMI with corner I bound only ||T_z4||_g < gamma; this reproduces the
