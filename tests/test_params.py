@@ -86,6 +86,16 @@ def test_shipped_example_config_loads():
     assert p.vehicle.ms == 420.0 and p.sampling.rate_upper == 2000.0 and p.vehicle.mu == 40.0
 
 
+def test_shipped_500hz_config_gives_a_valid_emission():
+    from pathlib import Path
+
+    from codegen.emit import build
+    p = P.load(Path(__file__).resolve().parent.parent / "examples" / "realtime_500hz.toml")
+    assert (p.sampling.rate_upper, p.sampling.rate_lower) == (500.0, 5000.0)
+    em = build(p, "S1")                 # the sampled design passes its verification at 500 Hz
+    assert em.discrete.verification.stable and em.manifest["ts_upper"] == 0.002
+
+
 def test_sensor_plausibility_ranges_reach_the_c_and_the_dbc(tmp_path):
     """params.sensors: defaults (2 hmax, 5 m/s, 2 x peak motor current) and an override that
     changes the emitted range constants and the DBC's signal ranges."""

@@ -266,9 +266,11 @@ def _run_one(spec: dict, r: dict) -> None:
     dump = None
     if sc["candump"]:
         before = _receivers(buses["vehicle"])
-        # why nice -15: the log must be complete; candump reads one frame per system call and,
-        # at equal priority, falls behind the batched lock-step loop until its queue overflows
-        dump = subprocess.Popen(["nice", "-n", "-15", "candump", "-L", "-r", "16777216", buses["vehicle"]],
+        # why nice -15 in lock-step: the log must be complete; candump reads one frame per system
+        # call and, at equal priority, falls behind the batched loop until its queue overflows. In
+        # real time the loop leaves idle time, and a prioritised candump would delay the nodes.
+        nice = [] if sc["realtime"] else ["nice", "-n", "-15"]
+        dump = subprocess.Popen([*nice, "candump", "-L", "-r", "16777216", buses["vehicle"]],
                                 stdout=open(d / "candump.log", "w"), stderr=subprocess.DEVNULL)
         # candump prints no readiness signal: wait until its socket shows in the kernel's
         # receive list, so the log starts with the first frame of the scenario
