@@ -24,6 +24,7 @@ Makefile, CMakeLists.txt and the manifest around them.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import json
@@ -374,7 +375,6 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
     """
     from . import params as P
     from .discretize import METHODS, InputRanges, discretize
-    from .synthesis import synthesize_cached
 
     changes: dict = {}
     if method is not None:
@@ -402,7 +402,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
                                   if "rate_upper" in changes else e.allowed) from None
             raise
     if design is None:
-        design = synthesize_cached(params, scheme, mode, design_envelope)
+        design = design_for(params, scheme, mode, design_envelope)
     elif changes:
         design = replace(design, params=params)
     dd = discretize(design, realization=realization,
@@ -487,6 +487,22 @@ def params_digest(dd) -> str:
     return dd.design.params.digest()
 
 
+def _read_record(root: str | Path, scheme: str, digest: str):
+    """(controller, gamma) recorded in ``root/scheme/manifest.json`` for inputs ``digest`` (paper
+    mode, float), or None."""
+    from .synthesis import StateSpace
+    path = Path(root) / scheme / "manifest.json"
+    try:
+        m = json.loads(path.read_text())
+        if not (m.get("inputs_sha256") == digest and m.get("mode") == "paper"
+                and m.get("scheme") == scheme and m.get("precision") == "float"):
+            return None
+        k = m["controller"]
+        return StateSpace(*(np.array(k[n], float) for n in "ABCD")), float(m["gamma"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def recorded_designs(root: str | Path, params) -> dict:
     """The designs recorded in ``root/S*/manifest.json`` that are valid for ``params``.
 
@@ -495,22 +511,12 @@ def recorded_designs(root: str | Path, params) -> dict:
     (:func:`codegen.synthesis.from_controller`). Returns {scheme: Design}; schemes without a valid
     record are left out (they are synthesized afresh).
     """
-    from .synthesis import StateSpace, from_controller
+    from .synthesis import from_controller
     out = {}
     for scheme in DEFAULT_SCHEMES:
-        path = Path(root) / scheme / "manifest.json"
-        try:
-            m = json.loads(path.read_text())
-            ok = (m.get("inputs_sha256") == params.digest() and m.get("mode") == "paper"
-                  and m.get("scheme") == scheme and m.get("precision") == "float")
-            if not ok:
-                continue
-            k = m["controller"]
-            ctrl = StateSpace(*(np.array(k[n], float) for n in "ABCD"))
-            gamma = float(m["gamma"])
-        except (OSError, ValueError, KeyError, TypeError):
-            continue
-        out[scheme] = from_controller(params, scheme, "paper", ctrl, gamma, f"{scheme}/manifest.json")
+        rec = _read_record(root, scheme, params.digest())
+        if rec is not None:
+            out[scheme] = from_controller(params, scheme, "paper", rec[0], rec[1], f"{scheme}/manifest.json")
     return out
 
 
@@ -526,6 +532,41 @@ def default_emissions(params=None, recorded: str | Path | None = None) -> dict[s
     designs = recorded_designs(recorded, params) if recorded is not None else {}
     return {s: build(params, s, mode="paper", precision="float",
                      design=designs.get(s) or recordable_design(params, s)) for s in DEFAULT_SCHEMES}
+
+
+RECORDED_ROOT = Path(__file__).resolve().parents[1] / "generated"   # the repository's generated/
+
+
+def _synthesis_key(params) -> str:
+    """Digest of the inputs the continuous design depends on (sampling, road and sensor ranges
+    do not enter the LMIs; the current loop is designed again for the caller's params)."""
+    from . import params as P
+    return replace(params, sampling=P.Sampling(), road=P.Road(), sensors=P.Sensors()).digest()
+
+
+@functools.lru_cache(maxsize=64)
+def design_for(params, scheme: str, mode: str | None = None, design_envelope: bool = False):
+    """The continuous design every command renders or simulates.
+
+    Paper mode: for the built-in default synthesis inputs, the design recorded in the repository's
+    ``generated/`` (verified again for ``params``), so that emit, simulate, report and the tests use
+    the same controllers on every machine; otherwise (or where no record exists, e.g. an installed
+    wheel) a fresh synthesis in the form the manifest records (:func:`recordable_design`: the
+    controller to 10 digits, verified again). Other modes: :func:`synthesize_cached`.
+    """
+    from . import params as P
+    from .synthesis import from_controller, synthesize_cached
+    mode_ = mode or params.design.mode
+    if mode_ == "paper" and not design_envelope and scheme in DEFAULT_SCHEMES:
+        default = P.load(None)
+        if _synthesis_key(params) == _synthesis_key(default):
+            rec = _read_record(RECORDED_ROOT, scheme, default.digest())
+            if rec is not None:
+                return from_controller(params, scheme, "paper", rec[0], rec[1],
+                                       f"generated/{scheme}/manifest.json")
+    if mode_ == "paper" and not design_envelope:
+        return recordable_design(params, scheme)
+    return synthesize_cached(params, scheme, mode, design_envelope)
 
 
 def recordable_design(params, scheme: str):

@@ -177,7 +177,7 @@ class OpenCircuit(ShortCircuit):
 
 def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str = "discrete",
                 design_envelope: bool = False):
-    """(upper, lower, design) for a scheme: S1/S2/S3 from :func:`synthesize_cached`, or a passive one.
+    """(upper, lower, design) for a scheme: S1/S2/S3 from :func:`codegen.emit.design_for`, or a passive one.
 
     ``upper``: "discrete" (``params.sampling`` rate, method, prewarp, delay) or "continuous".
     ``design`` is None for the passive references. Raises InfeasibleDesign if there is no design.
@@ -189,8 +189,8 @@ def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str 
         return None, ShortCircuit(ts_l), None
     if scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
-    from .synthesis import synthesize_cached
-    design = synthesize_cached(params, scheme, mode, design_envelope)
+    from .emit import design_for
+    design = design_for(params, scheme, mode, design_envelope)
     if upper == "continuous":
         up = ContinuousUpper(design.controller, params)
     elif upper == "discrete":
