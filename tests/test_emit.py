@@ -169,7 +169,11 @@ def test_templates_found_and_shipped_in_the_wheel(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     mod_file, tdir, digests = json.loads(proc.stdout.strip().splitlines()[-1])
     assert mod_file.startswith(str(site)) and tdir.startswith(str(site))
-    assert digests == {k: hashlib.sha256(v).hexdigest() for k, v in _em("S1").files.items()}
+    # without the repository's generated/ records the wheel synthesizes afresh: compare with the
+    # source tree's fresh path (the records equal it only on the machine that wrote them)
+    from codegen.emit import recordable_design
+    fresh = build(P.load(None), "S1", design=recordable_design(P.load(None), "S1"))
+    assert digests == {k: hashlib.sha256(v).hexdigest() for k, v in fresh.files.items()}
 
 
 def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():

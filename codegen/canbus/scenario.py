@@ -141,6 +141,9 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
     cmd = f"{shlex.quote(_python())} -m codegen.canbus.scenario {shlex.quote(str(spec_path))}"
     env = {"PYTHONPATH": str(root), "HOME": str(bench.workdir), "MPLBACKEND": "Agg",
            "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+    # the plant's float operations must round like the host's in-process reference: same BLAS kernel
+    if "OPENBLAS_CORETYPE" in os.environ:
+        env["OPENBLAS_CORETYPE"] = os.environ["OPENBLAS_CORETYPE"]
     if backend == "uml":
         res = uml.run(cmd, env=env, timeout=timeout)
         if res.timed_out:
