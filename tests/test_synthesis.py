@@ -136,10 +136,12 @@ def test_rigorous_beyond_envelope_never_returns_a_design(default_params):
     d = synthesize_cached(default_params, "S1", "rigorous", True)
     rho_max = d.envelope.rho_max
     with pytest.raises(InfeasibleDesign):
-        synthesize(P.override(default_params, "design", rho=1.1 * rho_max), "S1", "rigorous")
-    # just beyond the boundary the solver may claim success; verification must then refuse it
-    with pytest.raises(UserError):
-        synthesize(P.override(default_params, "design", rho=1.03 * rho_max), "S1", "rigorous")
+        synthesize(P.override(default_params, "design", rho=2.0 * rho_max), "S1", "rigorous")
+    # near the boundary the solver may claim success (which depends on the BLAS kernel: with
+    # OPENBLAS_CORETYPE=Haswell it does at 1.1 x); verification must then refuse the design
+    for factor in (1.1, 1.03):
+        with pytest.raises(UserError):
+            synthesize(P.override(default_params, "design", rho=factor * rho_max), "S1", "rigorous")
 
 
 def test_reproducible_to_nine_digits(default_params):
