@@ -61,6 +61,23 @@ STATUS_NONFINITE = 1   # SI wrapper only (integers cannot be NaN)
 # plan data
 # ---------------------------------------------------------------------------------------------
 
+def _stable(x):
+    """Analysis results as written to the plan JSON: floats to 6 significant digits (what they are
+    good for, and the same across BLAS kernels, whose roundings move the last digits); ints,
+    strings, bools and None as they are; dicts and lists element by element."""
+    if isinstance(x, bool) or x is None or isinstance(x, (int, str)):
+        return x
+    if isinstance(x, float):
+        return float(f"{x:.5e}") if math.isfinite(x) else x
+    if isinstance(x, dict):
+        return {k: _stable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_stable(v) for v in x]
+    if isinstance(x, np.generic):
+        return _stable(x.item())
+    return x
+
+
 @dataclass(frozen=True)
 class Ranges:
     """Ranges (SI) the plan is built for.
@@ -131,8 +148,8 @@ class Signal:
 
     def as_dict(self) -> dict:
         return {"name": self.name, "unit": self.unit, "ctype": self.ctype, "q_format": self.qformat,
-                "frac_bits": self.frac, "range": self.bound, "range_source": self.source,
-                "l1_bound": self.l1_bound, "simulated_peak": self.simulated_peak,
+                "frac_bits": self.frac, "range": _stable(self.bound), "range_source": self.source,
+                "l1_bound": _stable(self.l1_bound), "simulated_peak": _stable(self.simulated_peak),
                 "full_scale": self.full_scale, "resolution": self.resolution,
                 "headroom_db": round(self.headroom_db, 3)}
 
@@ -217,7 +234,7 @@ class FixedPlan:
                 "limits_q": {"stroke": self.stroke_lim_q, "body_velocity": self.body_velocity_lim_q,
                              "i_meas": self.i_meas_lim_q, "i_max": self.i_max_q,
                              "u_max": self.u_max_q, "sigma_max": self.sigma_max_q},
-                "checks": self.checks, "notes": list(self.notes)}
+                "checks": _stable(self.checks), "notes": list(self.notes)}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -46,6 +46,27 @@ def test_recorded_designs_match_a_fresh_synthesis():
         assert abs(hf - hr) <= 1e-4 * hr and hr <= d.gamma * (1 + params.design.hinf_tolerance), (s, hf, hr)
 
 
+@pytest.mark.parametrize("scheme,precision", [("S3", "float"), ("S2", "fixed16")])
+def test_emit_is_byte_identical_with_another_blas_kernel(tmp_path, scheme, precision):
+    """`emit` on the built-in inputs renders the recorded design: the same bytes whatever CPU
+    kernel OpenBLAS picks (S3's fresh optimum moves by 20-40 % between kernels; fixed16 S2 came
+    out unstable with another kernel's controller)."""
+    import os
+    import platform
+    kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
+    assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"
+    exe = shutil.which("gen-controller")
+    assert exe, "gen-controller not on PATH: pip install -e ."
+    outs = []
+    for env in ({}, {"OPENBLAS_CORETYPE": kernel}):
+        out = tmp_path / f"o{len(outs)}"
+        proc = subprocess.run([exe, "emit", "--scheme", scheme, "--precision", precision, "--out", str(out)],
+                              capture_output=True, text=True, env={**os.environ, **env})
+        assert proc.returncode == 0, proc.stderr
+        outs.append(_snapshot(out))
+    assert outs[0] == outs[1]
+
+
 def test_check_passes_with_another_blas_kernel():
     """Byte-reproducible across machines: with OpenBLAS forced to another CPU kernel (which
     moves the LMI optimum's controller by 1e-4, S3's by 20-40 %), `check` still passes."""
