@@ -91,7 +91,9 @@ def test_malformed_bench_frames_stop_the_drive_with_status_5(tmp_path):
     if reason:
         pytest.fail(reason, pytrace=False)
     net = dbc.network(P)
-    nodes = build_nodes(net, emit.build(P, "S1"), tmp_path / "nodes")
+    # UBSan (abort on the first finding): the malformed frames must not reach undefined behaviour
+    # either (ASan cannot map its shadow memory inside user-mode-linux)
+    nodes = build_nodes(net, emit.build(P, "S1"), tmp_path / "nodes", sanitize="undefined")
     (tmp_path / "inner.py").write_text(INNER)
     out = tmp_path / "res.json"
     py = os.path.realpath(sys.executable)

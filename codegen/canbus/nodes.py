@@ -58,9 +58,12 @@ def compiler() -> str:
     return cc
 
 
-def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool = False,
+def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool | str = False,
                 cc: str | None = None) -> NodeBuild:
-    """Write the sources to ``out_dir`` and compile ``susp_ecu`` and ``susp_drive`` there."""
+    """Write the sources to ``out_dir`` and compile ``susp_ecu`` and ``susp_drive`` there.
+
+    ``sanitize``: True for ASan + UBSan, or a ``-fsanitize=`` list such as "undefined" (inside
+    user-mode-linux ASan cannot map its shadow memory; UBSan needs none)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = node_sources(net, emission)
@@ -72,7 +75,8 @@ def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool =
     prefix = emission.prefix
     flags = [*CFLAGS_STRICT, "-O2"]
     if sanitize:
-        flags += ["-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+        which = "address,undefined" if sanitize is True else str(sanitize)
+        flags += ["-g", f"-fsanitize={which}", "-fno-sanitize-recover=all"]
     common = ["susp_can.c", "susp_nodes.c", "can_socket.c"]
     targets = {"susp_ecu": ["susp_ecu_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"],
                "susp_drive": ["susp_drive_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"]}
