@@ -172,7 +172,7 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
         cycles = int(round(duration * p.sampling.rate_upper))
         n_log = 4 * cycles          # SuspSensor, MotorCommand, SimEcuDone, MotorStatus per cycle
         same = bool((ls.sim.states == sil_q.states).all())
-        mb, mq = metrics(ls.sim), metrics(sil_q)
+        mb = metrics(ls.sim)
         return {
             "backend": ls.backend,
             "lockstep": {"road_s": duration, "cycles": cycles, "wall_s": ls.wall_s,

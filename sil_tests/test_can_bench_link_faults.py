@@ -10,9 +10,7 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import struct
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
