@@ -252,6 +252,10 @@ def main() -> int:
               f"{100 * r['missed_fraction']:.1f} % missed deadlines ({r['missed_deadlines']} of {r['cycles']}), "
               f"sensor->command latency p50 {r.get('latency_p50_us') or float('nan'):.0f} us, "
               f"p99 {r.get('latency_p99_us') or float('nan'):.0f} us")
+    ok = [1000.0] if rt["missed_fraction"] < 0.01 else []
+    ok += [r["rate_upper_hz"] for r in lower if r["missed_fraction"] < 0.01]
+    print(f"highest upper rate with < 1 % missed deadlines on this backend ({cl['backend']}): "
+          + (f"{max(ok):g} Hz" if ok else "none of those tried"))
     if a.json:
         Path(a.json).write_text(json.dumps({"ping_pong": pp, **cl, "realtime_lower_rates": lower}, indent=1))
     return 0
