@@ -24,9 +24,9 @@ frame is a python-can ``Message`` encoded by python-can's ``build_can_frame``. I
 precede the genuine ones of the cycle; "replay" repeats the genuine command of the previous cycle.
 
 Real time: the same frames without SimSync*, paced by the wall clock at the upper rate; the plant
-sends SuspSensor with python-can, waits for the cycle's MotorCommand at most ``command_budget`` of
-the period (else a deadline miss: the drive keeps its previous reference), then exchanges the
-cycle's PowerSense / PowerActuate.
+sends SuspSensor on python-can's socket, waits for the cycle's MotorCommand at most
+``command_budget`` of the period (else a deadline miss: the drive keeps its previous reference),
+then exchanges the cycle's PowerSense / PowerActuate (see :meth:`PlantNode.run_realtime`).
 """
 
 from __future__ import annotations
@@ -200,9 +200,6 @@ class PlantNode:
         self.sensor_counter = (self.sensor_counter + 1) % e2e.COUNTER_MODULO
         return msg
 
-    def _sensor(self, k: int) -> None:
-        self.bus.send(self._sensor_message())
-
     def _inject(self, items, genuine: bytes | None) -> None:
         import can
         for frame_id, data_hex, kind in items:
@@ -213,23 +210,6 @@ class PlantNode:
             else:
                 data = bytes.fromhex(data_hex)
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=frame_id > 0x7FF))
-
-    def _wait_for(self, frame_id: int, timeout: float | None = None):
-        """Receive until a frame with ``frame_id``; returns (msg, [other msgs]) or (None, others)."""
-        seen = []
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            left = self.timeout_s if deadline is None else deadline - time.monotonic()
-            if left <= 0:
-                return None, seen
-            msg = self.bus.recv(left)
-            if msg is None:
-                if deadline is None:
-                    raise TimeoutError(f"no frame 0x{frame_id:03X} within {self.timeout_s} s")
-                return None, seen
-            if msg.arbitration_id == frame_id:
-                return msg, seen
-            seen.append(msg)
 
     def _actuate(self, k: int) -> tuple[np.ndarray, float, int, bytes]:
         """Receive PowerActuate(k): (voltages (N,), latched i_ref, mode, flags (N bytes))."""
@@ -314,44 +294,77 @@ class PlantNode:
 
         Cycle k starts at t0 + k T (or at once when the previous cycle overran). The plant sends
         SuspSensor, waits for the cycle's MotorCommand at most ``command_budget`` T after sending,
-        then runs the cycle's samples. ``latency_s``: sensor sent -> command received (NaN: none
-        within the budget, the drive keeps its previous reference); ``missed``: no command within
-        the budget or the cycle ended after its period; ``late_start_s``: start behind schedule; ``slips``: cycles that started more than a period late
-        (the schedule is re-anchored there rather than run in a burst).
+        then exchanges the cycle's PowerSense / PowerActuate and integrates it. ``latency_s``:
+        sensor sent -> command received (NaN: none within the budget, the drive keeps its previous
+        reference); ``missed``: no command within the budget or the cycle ended after its period
+        (judged at the start of the next cycle); ``late_start_s``: start behind schedule;
+        ``slips``: cycles that started more than a period late (the schedule is re-anchored there
+        rather than run in a burst).
+
+        The vehicle frames are python-can Messages on python-can's SocketCAN socket, written with
+        ``build_can_frame`` and read with ``capture_message``; the Bus's ``send``/``recv`` wrappers
+        are bypassed here because their time() and select() calls cost ~80 us each under
+        user-mode-linux (about 8 of the ~18 system calls of a cycle).
         """
-        ids = self.ids
+        import select
+
+        from can.interfaces.socketcan.socketcan import build_can_frame, capture_message
+        sock = self.bus.socket
+        cmd_id = self.ids["MotorCommand"]
         T = self.net.cycle_s
-        lat = np.full(self.n_cycles, np.nan)
-        overrun = np.zeros(self.n_cycles, dtype=bool)
-        late_start = np.zeros(self.n_cycles)
+        n = self.n_cycles
+        lat = np.full(n, np.nan)
+        overrun = np.zeros(n, dtype=bool)
+        late_start = np.zeros(n)
         self.link.send(self._model_frames())
         t0 = time.monotonic() + 0.05
         slips = 0
-        for k in range(self.n_cycles):
+        prev_end = None                  # (cycle, deadline) whose overrun the next clock read judges
+        for k in range(n):
             t_k = t0 + k * T
             now = time.monotonic()
+            if prev_end is not None:
+                overrun[prev_end[0]] = now > prev_end[1]
             if now > t_k + T:            # a whole period behind: re-anchor instead of bursting
                 t0 = now - k * T
                 t_k = now
                 slips += 1
+                start = now
             elif now < t_k:
                 time.sleep(t_k - now)
-            while self.bus.recv(0.0) is not None:   # stale commands (ECU timer cycles)
-                pass
-            start = time.monotonic()
+                start = time.monotonic()
+            else:
+                start = now
+            while True:                  # stale commands (ECU timer cycles): drop them
+                try:
+                    sock.recv(72, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    break
             late_start[k] = start - t_k
-            if not faults.sensor_dropped(k):
-                self._sensor(k)
+            dropped = faults.sensor_dropped(k)
+            if not dropped:
+                sock.send(build_can_frame(self._sensor_message()))
             if k in faults.inject_sensor:
                 self._inject(faults.inject_sensor[k], None)
-            if not faults.sensor_dropped(k):
-                msg, _ = self._wait_for(ids["MotorCommand"], timeout=command_budget * T)
-                if msg is not None:
-                    lat[k] = time.monotonic() - start
+            if not dropped:
+                left = command_budget * T
+                deadline = start + left
+                while left > 0:
+                    ready, _, _ = select.select([sock], [], [], left)
+                    if not ready:
+                        break
+                    msg = capture_message(sock)
+                    now = time.monotonic()
+                    if msg is not None and msg.arbitration_id == cmd_id:
+                        lat[k] = now - start
+                        break
+                    left = deadline - now
             y_free = self._free_response(k)
             self.link.send(self._sense_frames(k, y_free))
             self._apply(k, y_free)
-            overrun[k] = time.monotonic() > max(t_k, start) + T
+            prev_end = (k, max(t_k, start) + T)
+        if prev_end is not None:
+            overrun[prev_end[0]] = time.monotonic() > prev_end[1]
         missed = ~np.isfinite(lat) | overrun
         self.rt = {"latency_s": lat, "overrun": overrun, "late_start_s": late_start, "missed": missed,
                    "slips": np.array(slips)}
