@@ -142,9 +142,9 @@ def ping_pong(n: int, backend: str) -> dict:
 
 def hil_frames_per_cycle(n_sub: int) -> int:
     """PowerSense + PowerActuate parts per cycle on the bench link (susp_hil.h)."""
-    from codegen.canbus.nodes import HIL
-    body = HIL["frame_len"] - HIL["header_len"]
-    return -(-(16 * n_sub + 8) // body) + -(-(9 * n_sub + 8) // body)
+    from codegen.canbus.nodes import hil_parts, hil_stream_bytes
+    b = hil_stream_bytes(n_sub)
+    return hil_parts(b["sense"]) + hil_parts(b["actuate"])
 
 
 def closed_loop(duration: float, rt_duration: float) -> dict:

@@ -175,6 +175,7 @@ def float_context(dd, precision: str, target: str) -> dict:
     g_lines: list[str] = []
     for para in guarantee:
         g_lines += textwrap.wrap(para, 94) + [""]
+    stability = controller_stability(dd.Ad)
     h = {
         "generator": GENERATOR, "scheme": d.scheme, "mode": d.mode, "gamma": f"{d.gamma:.6g}",
         "hinf_c": f"{ver.hinf_norm_continuous:.6g}", "hinf_d": f"{ver.hinf_norm:.6g}",
@@ -186,8 +187,8 @@ def float_context(dd, precision: str, target: str) -> dict:
         "max_abs_pole": f"{ver.max_abs_pole:.6f}", "precision": f"{precision} (target {target})",
         "digest": d.params.digest(), "guarantee": g_lines[:-1],
         "ts_upper": f"{dd.ts_upper:g}", "ts_lower": f"{dd.ts_lower:g}",
-        "controller_stable": controller_stability(dd.Ad)["open_loop_stable"],
-        "controller_max_abs_pole": f"{controller_stability(dd.Ad)['max_abs_pole']:.6g}",
+        "controller_stable": stability["open_loop_stable"],
+        "controller_max_abs_pole": f"{stability['max_abs_pole']:.6g}",
     }
     return {
         "h": h, "prefix": prefix, "PREFIX": prefix.upper(), "real": precision, "zero": zero,

@@ -21,6 +21,18 @@ from .frames import CFLAGS_STRICT, context, frame_sources
 
 # bench link (susp_hil.h): IDs, 64-byte CAN FD frames with an 8-byte header
 HIL = {"sense_id": 0x300, "actuate_id": 0x301, "model_id": 0x302, "frame_len": 64, "header_len": 8}
+HIL_PART_LEN = HIL["frame_len"] - HIL["header_len"]
+
+
+def hil_stream_bytes(n_sub: int) -> dict[str, int]:
+    """Bytes of each bench-link stream for ``n_sub`` current-loop samples per cycle (the
+    SUSP_HIL_*_BYTES of susp_hil.h): model, sense (per cycle), actuate (per cycle)."""
+    return {"model": 16 * (n_sub - 1), "sense": 16 * n_sub + 8, "actuate": 9 * n_sub + 8}
+
+
+def hil_parts(n_bytes: int) -> int:
+    """64-byte frames that carry a stream of ``n_bytes`` (SUSP_HIL_PARTS)."""
+    return -(-n_bytes // HIL_PART_LEN)
 NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "can_socket.h", "can_socket.c", "susp_hil.h",
                   "susp_ecu_main.c", "susp_drive_main.c")
 PORTABLE = ("susp_can.c", "susp_nodes.c")

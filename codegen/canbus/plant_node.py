@@ -42,7 +42,7 @@ from . import e2e
 from .dbc import Network
 from .frames import encode_raw
 from .mmsg import BatchSocket, canfd_frame
-from .nodes import HIL
+from .nodes import HIL, HIL_PART_LEN, hil_parts, hil_stream_bytes
 
 MODEL_CYCLE = 0xFFFFFFFF
 
@@ -150,16 +150,15 @@ class PlantNode:
         self.prediction_error = np.zeros(2)    # max |drive input - plant|: A, m/s
 
     def _prediction_maps(self) -> None:
-        self.F, self.W, self.markov, self.T = cycle_maps(self.Phi, self.Gu, self.Gw, self.m_sub, self.ratio)
-        N, n = self.ratio, self.Phi.shape[0]
-        self.F2 = self.F.reshape(2 * N, n)
-        self.W2 = self.W.reshape(2 * N, N * self.m_sub)
+        F, W, self.markov, self.T = cycle_maps(self.Phi, self.Gu, self.Gw, self.m_sub, self.ratio)
+        self.F2 = F.reshape(2 * self.ratio, -1)      # (2N, n), rows i_0, v_0, i_1, ...
+        self.W2 = W.reshape(2 * self.ratio, -1)      # (2N, N m_sub)
 
     @staticmethod
     def _parts(can_id: int, cycle: int, stream: bytes, mode: int = 0) -> list[bytes]:
-        body = HIL["frame_len"] - HIL["header_len"]
+        body = HIL_PART_LEN
         out = []
-        for p in range(-(-len(stream) // body)):
+        for p in range(hil_parts(len(stream))):
             chunk = stream[p * body:(p + 1) * body]
             out.append(canfd_frame(can_id, struct.pack("<IBBH", cycle & 0xFFFFFFFF, p, mode, 0)
                                    + chunk + bytes(body - len(chunk))))
@@ -214,8 +213,8 @@ class PlantNode:
     def _actuate(self, k: int) -> tuple[np.ndarray, float, int, bytes]:
         """Receive PowerActuate(k): (voltages (N,), latched i_ref, mode, flags (N bytes))."""
         N = self.ratio
-        body = HIL["frame_len"] - HIL["header_len"]
-        n_parts = -(-(9 * N + 8) // body)
+        body = HIL_PART_LEN
+        n_parts = hil_parts(hil_stream_bytes(N)["actuate"])
         parts: dict[int, bytes] = {}
         mode = 0
         while len(parts) < n_parts:
