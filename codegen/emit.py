@@ -582,11 +582,14 @@ def recordable_design(params, scheme: str):
 
 
 def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:
-    """{scheme/relpath: bytes} of several emissions (the layout of ``generated/``)."""
-    out = {}
+    """{scheme/relpath: bytes} of several emissions (the layout of ``generated/``), with the
+    ownership stamps the writer adds (:data:`codegen.fsutil.STAMP`: one per scheme, one on top)."""
+    from .fsutil import STAMP, stamp_bytes
+    out = {STAMP: stamp_bytes("generate")}
     for scheme, em in emissions.items():
         for rel, data in em.files.items():
             out[f"{scheme}/{rel}"] = data
+        out[f"{scheme}/{STAMP}"] = stamp_bytes("emit")
     return out
 
 

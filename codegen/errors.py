@@ -2,10 +2,36 @@
 
 Every error the user can cause (bad config, bad option, infeasible design, malformed frame) is a
 subclass of :class:`UserError`. The CLI prints ``str(err)`` on one line and exits 2; anything else is
-a bug and keeps its traceback.
+a bug and keeps its traceback. A value echoed in a message is shown by :func:`show`: at most
+:data:`SHOW_CHARS` characters, so a 2 MB string or a 5000-digit number stays one readable line.
 """
 
 from __future__ import annotations
+
+import reprlib
+
+SHOW_CHARS = 80  # longest echo of a user's value in a message, in characters
+
+_repr = reprlib.Repr()
+_repr.maxstring = SHOW_CHARS
+_repr.maxother = SHOW_CHARS
+_repr.maxlong = 40
+_repr.maxlevel = 2
+for _attr in ("maxdict", "maxlist", "maxtuple", "maxset", "maxfrozenset", "maxdeque", "maxarray"):
+    setattr(_repr, _attr, 4)
+
+
+def show(value: object) -> str:
+    """``repr(value)`` cut to about :data:`SHOW_CHARS` characters ("..." marks the cut); safe on
+    deeply nested or huge values (never recurses more than two levels)."""
+    try:
+        text = _repr.repr(value)
+    except Exception:  # a hostile object whose repr fails: name its type instead
+        text = f"<{type(value).__name__}>"
+    text = text.replace("\n", "\\n").replace("\r", "\\r")
+    if len(text) > SHOW_CHARS + 5:
+        text = text[:SHOW_CHARS] + "..."
+    return text
 
 
 class UserError(Exception):
@@ -14,17 +40,21 @@ class UserError(Exception):
     exit_code = 2
 
     def __str__(self) -> str:  # one line, always
-        return " ".join(str(a) for a in self.args).replace("\n", " ")
+        return " ".join(str(a) for a in self.args).replace("\r", " ").replace("\n", " ")
 
 
 class ConfigError(UserError):
-    """A configuration field or option has a value outside what is allowed."""
+    """A configuration field or option has a value outside what is allowed.
+
+    The message is ``field = value: allowed``; ``value`` is echoed with :func:`show` (cut to
+    :data:`SHOW_CHARS` characters).
+    """
 
     def __init__(self, field: str, value: object, allowed: str):
         self.field = field
         self.value = value
         self.allowed = allowed
-        super().__init__(f"{field} = {value!r}: {allowed}")
+        super().__init__(f"{field} = {show(value)}: {allowed}")
 
 
 class InfeasibleDesign(UserError):

@@ -163,11 +163,13 @@ class Sensors:
     generated step return its safe output (0 A, 0 V) and set a fault status."""
 
     stroke_range: float | None = field(default=None, metadata=_optnum(
-        1e-4, 10.0, "m", doc="|stroke| limit; default 2 x limits.hmax (beyond the bump stops is not physical)"))
+        1e-4, 10.0, "m", doc="|stroke| limit, at least limits.hmax (a smaller range faults in normal "
+                             "travel); default 2 x limits.hmax (beyond the bump stops is not physical)"))
     body_velocity_range: float = field(default=5.0, metadata=_num(
         0.01, 100.0, "m/s", lo_open=True, doc="|body velocity| limit (10x the paper bump's peak road velocity)"))
     current_range: float | None = field(default=None, metadata=_optnum(
-        0.01, 1e5, "A", doc="|measured current| limit; default 2 x the motor's peak current"))
+        0.01, 1e5, "A", doc="|measured current| limit, at least umax / phi (the largest commanded "
+                             "current); default 2 x the motor's peak current"))
 
 
 @dataclass(frozen=True)
@@ -248,7 +250,10 @@ def _check_value(path: str, value: Any, meta: dict) -> Any:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(path, value, "must be a number; " + _fmt_range(meta))
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range (e.g. 400 digits)
+        raise ConfigError(path, value, _fmt_range(meta)) from None
     lo, hi = meta["lo"], meta["hi"]
     ok = math.isfinite(v) and (v > lo if meta.get("lo_open") else v >= lo) and v <= hi
     if not ok:
@@ -299,6 +304,18 @@ def validate(params: Params) -> Params:
     if s.prewarp_hz is not None and s.prewarp_hz >= s.rate_upper / 2:
         raise ConfigError("sampling.prewarp_hz", s.prewarp_hz,
                           f"allowed below the upper Nyquist frequency {s.rate_upper / 2:g} Hz")
+    if 1.0 / params.road.duration > s.rate_upper:
+        raise ConfigError("road.duration", params.road.duration,
+                          f"allowed >= one upper-loop sample, 1 / sampling.rate_upper = {1 / s.rate_upper:g} s")
+    sens = params.sensors
+    if sens.stroke_range is not None and sens.stroke_range < params.limits.hmax:
+        raise ConfigError("sensors.stroke_range", sens.stroke_range,
+                          f"allowed >= limits.hmax ({params.limits.hmax:g} m): a smaller range would fault "
+                          "in normal travel")
+    if sens.current_range is not None and sens.current_range < params.i_max:
+        raise ConfigError("sensors.current_range", sens.current_range,
+                          f"allowed >= limits.umax / motor.phi ({params.i_max:g} A, the largest commanded "
+                          "current): a smaller range would fault in normal operation")
     if params.motor.max_torque < params.motor.rated_torque:
         raise ConfigError("motor.max_torque", params.motor.max_torque,
                           f"allowed >= motor.rated_torque ({params.motor.rated_torque:g} N m)")
@@ -310,22 +327,84 @@ def from_dict(data: dict) -> Params:
     return validate(_build(Params, data, ""))
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config is a few kB; anything over 1 MiB is not one
+
+
+def _read_config(path: str | Path) -> bytes:
+    """The bytes of a config file: only a regular file, at most :data:`MAX_CONFIG_BYTES`.
+
+    A FIFO, device (``/dev/zero``), socket or directory is refused without reading it; the file
+    is opened non-blocking so that one swapped for a FIFO after the check cannot block either.
+    """
+    import os
+    import stat
+    shown = str(path)
+    if shown == "":
+        raise ConfigError("--config", shown, "must name a TOML file")
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                    else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a file")
+            raise ConfigError("--config", shown, f"is {kind}; allowed a regular TOML file")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise ConfigError("--config", shown, "is not a regular file; allowed a regular TOML file")
+            chunks, size = [], 0
+            while size <= MAX_CONFIG_BYTES:
+                chunk = os.read(fd, MAX_CONFIG_BYTES + 1 - size)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                size += len(chunk)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise ConfigError("--config", shown, f"cannot be read ({exc.strerror or exc})") from None
+    data = b"".join(chunks)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError("--config", shown, f"is larger than {MAX_CONFIG_BYTES >> 20} MiB; "
+                                             "allowed a TOML config of at most 1 MiB")
+    return data
+
+
+def parse_toml(data: bytes, shown: str = "--config") -> dict:
+    """Parse the bytes of a TOML config into a dict, every failure a one-line ConfigError.
+
+    A leading UTF-8 byte-order mark (written by some Windows editors) is skipped; text that is not
+    UTF-8, a syntax error, a number too large for Python (over 4300 digits) and arrays nested too
+    deeply for the parser are refused with the reason.
+    """
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]  # UTF-8 BOM: TOML is UTF-8 anyway; tomllib would call it an invalid statement
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError("--config", shown, f"is not UTF-8 text (byte {exc.start}; TOML files are UTF-8)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("--config", shown, f"is not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError("--config", shown, "is not a usable TOML file (arrays or tables nested too deeply)") from None
+    except (ValueError, OverflowError) as exc:  # e.g. an integer literal over 4300 digits
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError("--config", shown, f"is not a usable TOML file ({reason[:120]})") from None
+
+
 def load(path: str | Path | None) -> Params:
-    """Load a TOML config (``None``: the built-in default) and validate it."""
+    """Load a TOML config (``None``: the built-in default) and validate it.
+
+    Only a regular file of at most 1 MiB is read (see :func:`parse_toml` for the text rules).
+    """
     if path is None:
         return validate(Params())
-    p = Path(path)
+    data = parse_toml(_read_config(path), str(path))
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("--config", str(p), f"cannot be read ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ConfigError("--config", str(p), "is not UTF-8 text (TOML files are UTF-8)") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--config", str(p), f"is not valid TOML ({exc})") from None
-    return from_dict(data)
+        return from_dict(data)
+    except RecursionError:
+        raise ConfigError("--config", str(path), "is not a usable config (values nested too deeply)") from None
 
 
 def override(params: Params, section: str, **changes: Any) -> Params:

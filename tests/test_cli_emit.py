@@ -13,6 +13,7 @@ import pytest
 
 from codegen.cli import main
 from codegen.emit import build, default_emissions, diff_tree, tree_files
+from codegen.fsutil import stamp_bytes
 from codegen import params as P
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -99,7 +100,7 @@ def test_no_argument_writes_the_default_designs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main([]) == 0                           # empty folder: a fresh synthesis
     assert "synthesized" in capsys.readouterr().out
-    assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == ["S1", "S2", "S3"]
+    assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == [".gen-controller-output", "S1", "S2", "S3"]
     m = json.loads((tmp_path / "generated" / "S3" / "manifest.json").read_text())
     assert (m["scheme"], m["mode"], m["precision"]) == ("S3", "paper", "float")
     # what was written is a fixed point: its recorded designs re-render it byte for byte
@@ -135,13 +136,14 @@ def test_emit_options(tmp_path):
     assert m["ratio"] == 10 and len(m["discrete"]["Ad"]) == 5
     em = build(P.load(None), "S2", method="tustin", rate_upper=2000.0, rate_lower=20000.0,
                precision="double", delay=True)
-    assert _snapshot(out) == em.files
+    assert _snapshot(out) == {**em.files, ".gen-controller-output": stamp_bytes("emit")}
 
 
 def _existing(tmp_path) -> Path:
-    """An earlier output folder (it has a manifest) that a failed emission must leave as it is."""
+    """An earlier output folder (it has the stamp) that a failed emission must leave as it is."""
     out = tmp_path / "keep"
     out.mkdir()
+    (out / ".gen-controller-output").write_bytes(stamp_bytes("emit"))
     (out / "manifest.json").write_text("{}")
     (out / "mine.txt").write_text("precious")
     return out
@@ -181,7 +183,8 @@ def test_refused_discretization_exit_2_output_untouched(tmp_path, capsys):
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "refusing to emit" in err
-    assert _snapshot(out) == {"manifest.json": b"{}", "mine.txt": b"precious"}
+    assert _snapshot(out) == {".gen-controller-output": stamp_bytes("emit"), "manifest.json": b"{}",
+                              "mine.txt": b"precious"}
 
 
 def test_unwritable_output_exit_2(tmp_path, capsys):

@@ -1,7 +1,9 @@
 """`gen-controller generate` (also `gen-controller` without arguments): write the default designs.
 
 S1, S2 and S3 on the built-in (paper) parameters, paper mode, float, one folder each under ``--out``
-(default ./generated). Each folder is replaced atomically.
+(default ./generated). The whole ``--out`` tree (S1, S2, S3 and its ownership stamp) is replaced in one
+atomic exchange: a reader, or a run stopped at any instant (even by SIGKILL), sees either the complete
+old tree or the complete new one, never S1 from one config and S2/S3 from another.
 
 A folder whose manifest records a design for the same inputs is regenerated from that recorded
 controller (verified again), not from a fresh synthesis: the LMI optimum's gamma is unique, its
@@ -30,20 +32,19 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import params as P
     from ..emit import default_emissions
-    from ..emit import DEFAULT_SCHEMES
-    from ..fsutil import check_output_dir
+    from ..emit import tree_files
+    from ..fsutil import atomic_write_tree, check_output_dir
 
     out = Path(args.out)
-    for scheme in DEFAULT_SCHEMES:
-        check_output_dir(out / scheme, "--out")
+    check_output_dir(out, "--out", kind="generate")  # before the (slower) designs
     params = P.load(args.config)
     recorded = None if getattr(args, "resynthesize", False) else out
     emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
     import sys
 
     from ..emit import warnings
+    atomic_write_tree(out, tree_files(emissions), "--out", kind="generate")  # S1-S3 in one step
     for scheme, em in emissions.items():
-        em.write(out / scheme, "--out")
         for warn in warnings(em.manifest):
             print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
         v = em.discrete.verification
