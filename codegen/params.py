@@ -267,7 +267,8 @@ def _build(cls: type, data: dict, prefix: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     for key in data:
         if key not in known:
-            where = f"{prefix}.{key}" if prefix else key
+            shown_key = key if len(key) <= 80 else key[:80] + "..."
+            where = f"{prefix}.{shown_key}" if prefix else shown_key
             raise ConfigError(where, data[key], "unknown key; allowed keys: " + ", ".join(known))
     kwargs = {}
     for name, f in known.items():
@@ -382,6 +383,7 @@ def parse_toml(data: bytes, shown: str = "--config") -> dict:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError("--config", shown, f"is not UTF-8 text (byte {exc.start}; TOML files are UTF-8)") from None
+    _check_key_depth(text, shown)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -389,8 +391,22 @@ def parse_toml(data: bytes, shown: str = "--config") -> dict:
     except RecursionError:
         raise ConfigError("--config", shown, "is not a usable TOML file (arrays or tables nested too deeply)") from None
     except (ValueError, OverflowError) as exc:  # e.g. an integer literal over 4300 digits
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = str(exc).split(";")[0].splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError("--config", shown, f"is not a usable TOML file ({reason[:120]})") from None
+
+
+MAX_KEY_DEPTH = 32  # the schema is 3 levels deep; tomllib's time and memory grow as depth^2
+
+
+def _check_key_depth(text: str, shown: str) -> None:
+    """Refuse dotted keys or table headers with more than :data:`MAX_KEY_DEPTH` parts before
+    parsing: a 200 kB key ``a.a.a...`` makes tomllib allocate tens of GB."""
+    for number, line in enumerate(text.splitlines(), 1):
+        line = line.lstrip()
+        key = line[1:line.find("]")] if line.startswith("[") else line.partition("=")[0]
+        if key.count(".") >= MAX_KEY_DEPTH:
+            raise ConfigError("--config", shown, f"line {number}: a key nested more than {MAX_KEY_DEPTH} "
+                                                 "levels deep; allowed the sections of the schema")
 
 
 def load(path: str | Path | None) -> Params:

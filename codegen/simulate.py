@@ -552,9 +552,14 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
         ratio = int(round(r))
         if ratio < 1 or abs(r - ratio) > 1e-9 * r:
             raise ConfigError("upper.ts", ts_u, f"allowed an integer multiple of the lower ts {ts_l:g} s")
+    ts_min = ts_u if ts_u is not None else ts_l
+    if duration < ts_min * (1 - 1e-9):
+        raise ConfigError("--duration", duration, f"allowed >= one upper-loop sample ({ts_min:g} s)")
     open_circuit = bool(getattr(lower, "open_circuit", False))
     n_lower = max(1, int(round(duration / ts_l)))
     m_sub = substeps
+    check_budget(n_lower * m_sub, "--substeps" if m_sub > 1 else "--duration",
+                 m_sub if m_sub > 1 else duration, 1.0 / ts_l)
     h = ts_l / m_sub
     n = n_lower * m_sub
     t = np.arange(n + 1) * h
@@ -630,6 +635,41 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
                      lower_u=out_u, ts_lower=ts_l, ts_upper=ts_u, substeps=m_sub,
                      open_circuit=open_circuit, engine=used, step_energy=step_energy,
                      tracks_reference=upper is not None)
+
+
+BYTES_PER_SAMPLE = 300     # peak memory of simulate + metrics per plant sample (measured: ~280 B)
+SAMPLES_PER_SECOND = 6e5   # plant samples the C kernel and the metrics process per second (measured)
+MEMORY_BUDGET_ENV = "GEN_CONTROLLER_MEMORY_BUDGET_MB"
+MEMORY_BUDGET_MB = 2048    # default budget of one run; the environment variable above overrides it
+
+
+def memory_budget() -> int:
+    """Bytes one simulation may use: ``$GEN_CONTROLLER_MEMORY_BUDGET_MB`` MiB, default 2048."""
+    text = os.environ.get(MEMORY_BUDGET_ENV, "")
+    try:
+        mb = float(text) if text else MEMORY_BUDGET_MB
+    except ValueError:
+        raise ConfigError(MEMORY_BUDGET_ENV, text, "allowed a number of MiB") from None
+    if not (math.isfinite(mb) and mb > 0):
+        raise ConfigError(MEMORY_BUDGET_ENV, text, "allowed a positive number of MiB")
+    return int(mb * (1 << 20))
+
+
+def check_budget(n_samples: int, field: str, value, rate_lower_hz: float) -> None:
+    """Refuse, before anything is allocated, a run whose ``n_samples`` plant samples would need
+    more memory than :func:`memory_budget` (estimate: :data:`BYTES_PER_SAMPLE` per sample).
+
+    ``field``/``value`` name the option the message blames (``--duration``, ``--substeps``,
+    ``road.duration``); ``rate_lower_hz`` goes into the explanation.
+    """
+    need, budget = n_samples * BYTES_PER_SAMPLE, memory_budget()
+    if need <= budget:
+        return
+    minutes = n_samples / SAMPLES_PER_SECOND / 60.0
+    raise ConfigError(field, value, f"the run would be {n_samples:.3g} plant samples (lower loop "
+                      f"{rate_lower_hz:g} Hz), about {need / 2**30:.1f} GiB and {minutes:.0f} min, over the "
+                      f"memory budget of {budget / 2**30:.2g} GiB (${MEMORY_BUDGET_ENV}); allowed a shorter "
+                      "duration, fewer substeps or a lower sampling.rate_lower")
 
 
 def _label(upper, lower) -> str:

@@ -49,7 +49,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised like Ctrl-C's KeyboardInterrupt so that the same clean-up runs
+    (temporary files removed, outputs left old or new); ``signum`` gives the exit code 128 + n."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):  # noqa: ARG001 (signal handler signature)
+    raise Interrupted(signum)
+
+
+def _quiet_exit(signum, frame):  # noqa: ARG001
+    """After main returned: a signal during interpreter shutdown (threads joined, atexit) ends the
+    process at once with 128 + n, instead of an 'Exception ignored' traceback."""
+    import os
+    os._exit(128 + signum)
+
+
+def _install(handler) -> None:
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return  # main() called from a thread (tests): leave the process's handlers alone
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), handler)
+    if handler is _quiet_exit:
+        signal.signal(signal.SIGINT, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; return the exit code (0 ok, 1 a check failed, 2 a user error,
+    128 + n a signal: 130 SIGINT, 143 SIGTERM, 129 SIGHUP)."""
+    import signal
+    standalone = argv is None  # the console script or `python -m codegen`: the process is ours
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
     if not argv:
@@ -58,19 +94,35 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
+    _install(_raise_interrupted)
     try:
         return int(args.func(args) or 0)
     except UserError as err:
         print(f"gen-controller: error: {err}", file=sys.stderr)
         return err.exit_code
-    except KeyboardInterrupt:
-        print("gen-controller: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Interrupted) else int(signal.SIGINT)
+        print(f"gen-controller: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + signum
     except BrokenPipeError:  # e.g. `gen-controller simulate --json | head`: not an error of ours
         import os
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    finally:
+        if standalone:
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass
+            _install(_quiet_exit)
+        else:  # called as a function (tests, scripts): give the caller its handlers back
+            import threading
+            if threading.current_thread() is threading.main_thread():
+                for s, h in previous.items():
+                    signal.signal(s, h if h is not None else signal.SIG_DFL)
 
 
 def add_config_argument(p: argparse.ArgumentParser) -> None:

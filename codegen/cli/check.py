@@ -35,6 +35,10 @@ def run(args: argparse.Namespace) -> int:
     from ..emit import DEFAULT_SCHEMES, default_emissions, diff_tree, tree_files
     from ..synthesis import synthesize_cached
 
+    import os
+    from ..errors import ConfigError
+    if not os.path.isdir(args.dir):  # also a name too long (isdir is False on any OSError)
+        raise ConfigError("--dir", args.dir, "must be an existing folder (an output of gen-controller)")
     params = P.load(args.config)
     emissions = default_emissions(params, recorded=args.dir)
     diffs = diff_tree(args.dir, tree_files(emissions))

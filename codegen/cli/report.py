@@ -21,6 +21,9 @@ def run(args: argparse.Namespace) -> int:
     from ..report import write_report
 
     prm = P.load(args.config)
+    from ..simulate import check_budget
+    rate = prm.sampling.rate_lower  # the longest run of the report is the random road
+    check_budget(int(round(prm.road.duration * rate)), "road.duration", prm.road.duration, rate)
     files = write_report(prm, args.out)
     if sys.stderr.isatty():  # quiet unless on a terminal
         print(f"wrote {len(files)} files to {args.out}/ (report.md, "

@@ -29,6 +29,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+MAX_SUBSTEPS = 1000  # plant steps per lower sample; beyond, the memory budget refuses any road anyway
+
 CSV_COLUMNS = ("t_s", "stroke_m", "body_velocity_m_s", "tyre_deflection_m", "wheel_velocity_m_s",
                "current_a", "voltage_v", "i_ref_a", "road_velocity_m_s", "force_n", "body_acc_m_s2",
                "stroke_ratio", "tyre_load_ratio", "force_ratio", "p_mech_in_w", "p_copper_w",
@@ -55,7 +57,7 @@ def write_csv(path: str, res, every: int = 1) -> None:
     buf = io.StringIO()
     np.savetxt(buf, series_table(res, every), delimiter=",", fmt="%.10g", header=",".join(CSV_COLUMNS),
                comments="")
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, buf.getvalue(), "--csv")
 
 
 def format_table(m: dict) -> str:
@@ -103,15 +105,13 @@ def run(args: argparse.Namespace) -> int:
         R.iso_gd0(args.iso_class)
     if args.csv_every < 1:
         raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
-    if args.substeps < 1:
-        raise ConfigError("--substeps", args.substeps, "allowed an integer >= 1")
-    if args.csv:
-        from pathlib import Path
-
-        from ..fsutil import check_writable_dir
-        if Path(args.csv).is_dir():
-            raise ConfigError("--csv", args.csv, "must be a file path, not a directory")
-        check_writable_dir(Path(args.csv).resolve().parent, "--csv")
+    if not 1 <= args.substeps <= MAX_SUBSTEPS:
+        raise ConfigError("--substeps", args.substeps, f"allowed an integer in [1, {MAX_SUBSTEPS}]")
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
+        raise ConfigError("--seed", args.seed, f"allowed an integer in [0, {2**32 - 1}] (as road.seed)")
+    if args.csv is not None and args.csv != "-":
+        from ..fsutil import check_output_file
+        check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
     mode = None if passive else (args.mode or prm.design.mode)

@@ -54,7 +54,10 @@ def run(args: argparse.Namespace) -> int:
     from ..synthesis.design import MODES
 
     prm = P.load(args.config)  # validate everything before the (slow) solver import
-    if args.solver:
+    if args.solver is not None:  # '' is refused, not taken for the default
+        choices = dict(P.DesignSettings.__dataclass_fields__["solver"].metadata)["choices"]
+        if args.solver not in choices:
+            raise ConfigError("--solver", args.solver, "allowed one of " + ", ".join(choices))
         prm = P.override(prm, "design", solver=args.solver)
     if args.scheme not in SCHEMES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEMES))
