@@ -320,8 +320,8 @@ def _check_owned(absolute: Path, shown: Path, field: str, kind: str) -> None:
     if found == kind:
         return
     if found is not None:
-        raise ConfigError(field, str(shown), f"is a {found} output of gen-controller, not a {kind} output; "
-                                             "choose another folder")
+        raise ConfigError(field, str(shown), f"is an output of `gen-controller {found}`, not of "
+                                             f"`gen-controller {kind}`; choose another folder")
     raise ConfigError(field, str(shown), f"exists and was not written by gen-controller (no {STAMP} stamp); "
                                          "choose another folder or empty it")
 

@@ -67,6 +67,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from . import energy as E
+from .budget import check_budget
 from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step
 from .discretize import DiscreteStateSpace, discretize_controller
 from .errors import ConfigError, UserError
@@ -635,41 +636,6 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
                      lower_u=out_u, ts_lower=ts_l, ts_upper=ts_u, substeps=m_sub,
                      open_circuit=open_circuit, engine=used, step_energy=step_energy,
                      tracks_reference=upper is not None)
-
-
-BYTES_PER_SAMPLE = 300     # peak memory of simulate + metrics per plant sample (measured: ~280 B)
-SAMPLES_PER_SECOND = 6e5   # plant samples the C kernel and the metrics process per second (measured)
-MEMORY_BUDGET_ENV = "GEN_CONTROLLER_MEMORY_BUDGET_MB"
-MEMORY_BUDGET_MB = 2048    # default budget of one run; the environment variable above overrides it
-
-
-def memory_budget() -> int:
-    """Bytes one simulation may use: ``$GEN_CONTROLLER_MEMORY_BUDGET_MB`` MiB, default 2048."""
-    text = os.environ.get(MEMORY_BUDGET_ENV, "")
-    try:
-        mb = float(text) if text else MEMORY_BUDGET_MB
-    except ValueError:
-        raise ConfigError(MEMORY_BUDGET_ENV, text, "allowed a number of MiB") from None
-    if not (math.isfinite(mb) and mb > 0):
-        raise ConfigError(MEMORY_BUDGET_ENV, text, "allowed a positive number of MiB")
-    return int(mb * (1 << 20))
-
-
-def check_budget(n_samples: int, field: str, value, rate_lower_hz: float) -> None:
-    """Refuse, before anything is allocated, a run whose ``n_samples`` plant samples would need
-    more memory than :func:`memory_budget` (estimate: :data:`BYTES_PER_SAMPLE` per sample).
-
-    ``field``/``value`` name the option the message blames (``--duration``, ``--substeps``,
-    ``road.duration``); ``rate_lower_hz`` goes into the explanation.
-    """
-    need, budget = n_samples * BYTES_PER_SAMPLE, memory_budget()
-    if need <= budget:
-        return
-    minutes = n_samples / SAMPLES_PER_SECOND / 60.0
-    raise ConfigError(field, value, f"the run would be {n_samples:.3g} plant samples (lower loop "
-                      f"{rate_lower_hz:g} Hz), about {need / 2**30:.1f} GiB and {minutes:.0f} min, over the "
-                      f"memory budget of {budget / 2**30:.2g} GiB (${MEMORY_BUDGET_ENV}); allowed a shorter "
-                      "duration, fewer substeps or a lower sampling.rate_lower")
 
 
 def _label(upper, lower) -> str:

@@ -74,11 +74,10 @@ def _install(handler) -> None:
     import threading
     if threading.current_thread() is not threading.main_thread():
         return  # main() called from a thread (tests): leave the process's handlers alone
-    for name in ("SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), handler)
-    if handler is _quiet_exit:
-        signal.signal(signal.SIGINT, handler)
+    names = ("SIGTERM", "SIGHUP", "SIGINT") if handler is _quiet_exit else ("SIGTERM", "SIGHUP")
+    for name in names:
+        if hasattr(signal, name) and signal.getsignal(getattr(signal, name)) is not signal.SIG_IGN:
+            signal.signal(getattr(signal, name), handler)  # an ignored signal (nohup, `&`) stays ignored
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,11 +33,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
-    from ..emit import build
     from ..fsutil import check_output_dir
 
     check_output_dir(args.out, "--out")  # fail before the (slower) design
-    em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
+    prm = P.load(args.config)            # and before the heavy imports
+    from ..emit import build
+    em = build(prm, args.scheme, mode=args.mode, method=args.method,
                rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
                delay=args.delay, precision=args.precision, target=args.target,
                realization=args.realization, design_envelope=args.design_envelope)

@@ -31,13 +31,12 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .. import params as P
-    from ..emit import default_emissions
-    from ..emit import tree_files
     from ..fsutil import atomic_write_tree, check_output_dir
 
     out = Path(args.out)
     check_output_dir(out, "--out", kind="generate")  # before the (slower) designs
     params = P.load(args.config)
+    from ..emit import default_emissions, tree_files
     recorded = None if getattr(args, "resynthesize", False) else out
     emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
     import sys

@@ -18,12 +18,14 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from .. import params as P
-    from ..report import write_report
+    from ..budget import check_budget
+    from ..fsutil import check_output_dir
 
     prm = P.load(args.config)
-    from ..simulate import check_budget
     rate = prm.sampling.rate_lower  # the longest run of the report is the random road
     check_budget(int(round(prm.road.duration * rate)), "road.duration", prm.road.duration, rate)
+    check_output_dir(args.out, "--out", kind="report")  # all before the heavy imports
+    from ..report import write_report
     files = write_report(prm, args.out)
     if sys.stderr.isatty():  # quiet unless on a terminal
         print(f"wrote {len(files)} files to {args.out}/ (report.md, "

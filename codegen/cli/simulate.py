@@ -75,15 +75,48 @@ def format_table(m: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_cheap_options(args: argparse.Namespace, prm) -> None:
+    """The option checks that need no design: run size, seed, duration, the CSV path."""
+    import math
+
+    from ..budget import check_budget
+    from ..errors import ConfigError
+    from ..fsutil import check_output_file
+    if not 1 <= args.substeps <= MAX_SUBSTEPS:
+        raise ConfigError("--substeps", args.substeps, f"allowed an integer in [1, {MAX_SUBSTEPS}]")
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
+        raise ConfigError("--seed", args.seed, f"allowed an integer in [0, {2**32 - 1}] (as road.seed)")
+    for opt, val, unit in (("--duration", args.duration, "s"), ("--speed", args.speed, "km/h")):
+        if val is not None and not (math.isfinite(val) and val > 0):
+            raise ConfigError(opt, val, f"allowed a positive, finite number in {unit}")
+    ts_upper = 1.0 / prm.sampling.rate_upper
+    if args.duration is not None and math.isfinite(args.duration) and 0 < args.duration < ts_upper * (1 - 1e-9):
+        raise ConfigError("--duration", args.duration, f"allowed >= one upper-loop sample ({ts_upper:g} s)")
+    duration = args.duration if args.duration is not None else (
+        prm.road.duration if args.road == "iso8608" else None)  # other roads: checked by the simulator
+    if duration is not None and math.isfinite(duration) and duration > 0:
+        rate = prm.sampling.rate_lower
+        field = ("--substeps" if args.substeps > 1 else "--duration" if args.duration is not None
+                 else "road.duration")
+        check_budget(int(round(duration * rate)) * args.substeps, field,
+                     args.substeps if args.substeps > 1 else duration, rate)
+    if args.csv_every < 1:
+        raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
+    if args.csv is not None and args.csv != "-":
+        check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
+
+
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
     from .. import road as R
     from ..errors import ConfigError
+
+    prm = P.load(args.config)
+    _check_cheap_options(args, prm)  # before the seconds of importing scipy and the solver
     from ..simulate import SCHEME_CHOICES, metrics, progress_bar
     from ..simulate import run as sim_run
     from ..synthesis.design import MODES
 
-    prm = P.load(args.config)
     if args.scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
     modes = [m for m in MODES if m != "printed"]  # printed is infeasible by construction
@@ -103,15 +136,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--upper", args.upper, "allowed discrete or continuous")
     if args.iso_class is not None:
         R.iso_gd0(args.iso_class)
-    if args.csv_every < 1:
-        raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
-    if not 1 <= args.substeps <= MAX_SUBSTEPS:
-        raise ConfigError("--substeps", args.substeps, f"allowed an integer in [1, {MAX_SUBSTEPS}]")
-    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
-        raise ConfigError("--seed", args.seed, f"allowed an integer in [0, {2**32 - 1}] (as road.seed)")
-    if args.csv is not None and args.csv != "-":
-        from ..fsutil import check_output_file
-        check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
     mode = None if passive else (args.mode or prm.design.mode)

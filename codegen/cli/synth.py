@@ -50,8 +50,6 @@ def _summary(d) -> str:
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
     from ..errors import ConfigError, InfeasibleDesign
-    from ..plant import SCHEMES
-    from ..synthesis.design import MODES
 
     prm = P.load(args.config)  # validate everything before the (slow) solver import
     if args.solver is not None:  # '' is refused, not taken for the default
@@ -59,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
         if args.solver not in choices:
             raise ConfigError("--solver", args.solver, "allowed one of " + ", ".join(choices))
         prm = P.override(prm, "design", solver=args.solver)
+    from ..plant import SCHEMES
+    from ..synthesis.design import MODES
     if args.scheme not in SCHEMES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEMES))
     if args.mode is not None and args.mode not in MODES:
