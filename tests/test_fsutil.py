@@ -1,13 +1,22 @@
-"""Atomic writes: ordinary permissions, and a failed tree write leaves the old tree untouched."""
+"""Atomic writes: ordinary permissions, ownership by stamp, the atomic exchange and its fallback,
+recovery of what an interrupted run left behind."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 
 import pytest
 
-from codegen.fsutil import atomic_write_text, atomic_write_tree
+from codegen import fsutil
+from codegen.errors import ConfigError
+from codegen.fsutil import (STAMP, atomic_write_bytes, atomic_write_text, atomic_write_tree, check_output_dir,
+                            exchange, read_stamp, recover, stamp_bytes)
+
+
+def _tree(d):
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
 def test_atomic_file_has_umask_permissions(tmp_path):
@@ -20,37 +29,120 @@ def test_atomic_file_has_umask_permissions(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]  # no temporary left behind
 
 
-def test_failed_tree_write_keeps_the_old_tree(tmp_path):
+def test_atomic_file_refuses_symlinks_and_devices(tmp_path):
+    (tmp_path / "t.csv").write_text("keep")
+    os.symlink(tmp_path / "t.csv", tmp_path / "l.csv")
+    for path in (tmp_path / "l.csv", "/dev/null"):
+        with pytest.raises(ConfigError, match="--csv"):
+            atomic_write_bytes(path, b"new", "--csv")
+        with pytest.raises(ConfigError):
+            atomic_write_bytes(path, b"new")
+    assert os.path.islink(tmp_path / "l.csv") and (tmp_path / "t.csv").read_text() == "keep"
+
+
+def test_atomic_file_removes_its_own_strays(tmp_path):
+    (tmp_path / ".a.csv.tmp.abc123").write_text("left by a SIGKILL")
+    atomic_write_text(tmp_path / "a.csv", "x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv"]
+
+
+def test_stamp_is_deterministic_and_read_back():
+    assert stamp_bytes("emit") == stamp_bytes("emit") != stamp_bytes("report")
+    d = json.loads(stamp_bytes("generate"))
+    assert (d["format"], d["kind"]) == ("gen-controller-output/1", "generate")
+
+
+def test_tree_is_stamped_and_failed_write_keeps_the_old_tree(tmp_path):
     out = tmp_path / "out"
     atomic_write_tree(out, {"manifest.json": b"1", "a.c": b"old"})
+    assert read_stamp(out) == "emit" and (out / STAMP).read_bytes() == stamp_bytes("emit")
 
     with pytest.raises(TypeError):
         atomic_write_tree(out, {"manifest.json": b"2", "a.c": b"new", "b.c": None})  # type: ignore[dict-item]
     assert (out / "a.c").read_bytes() == b"old" and not (out / "b.c").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     atomic_write_tree(out, {"manifest.json": b"3", "b.c": b"new"})
-    assert sorted(p.name for p in out.iterdir()) == ["b.c", "manifest.json"]
+    assert sorted(p.name for p in out.iterdir()) == [STAMP, "b.c", "manifest.json"]
 
 
-def test_unrelated_folder_is_refused_not_wiped(tmp_path):
-    from codegen.errors import ConfigError
+def test_marker_named_files_do_not_make_a_folder_ours(tmp_path):
+    """Defect 6: a folder that merely holds manifest.json / report.md / summary.json is refused."""
     user = tmp_path / "project"
     (user / "sub").mkdir(parents=True)
-    (user / "notes.md").write_text("mine")
-    with pytest.raises(ConfigError, match="not an output of gen-controller"):
-        atomic_write_tree(user, {"manifest.json": b"{}"})
-    assert (user / "notes.md").read_text() == "mine" and (user / "sub").is_dir()
-    # an earlier output (it has the marker) is replaced; an empty folder is used
-    atomic_write_tree(tmp_path / "out", {"manifest.json": b"1", "a.c": b""})
-    atomic_write_tree(tmp_path / "out", {"manifest.json": b"2"})
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["manifest.json"]
+    for name in ("manifest.json", "report.md", "summary.json", "notes.md"):
+        (user / name).write_text("mine")
+    before = _tree(user)
+    for marker in ("manifest.json", "report.md", "summary.json"):
+        with pytest.raises(ConfigError, match="not written by gen-controller"):
+            atomic_write_tree(user, {marker: b"{}"}, marker=marker)
+    assert _tree(user) == before and (user / "sub").is_dir()
+    # an empty folder is used; an output of another kind is refused
+    (tmp_path / "empty").mkdir()
+    atomic_write_tree(tmp_path / "empty", {"report.md": b"r"}, kind="report")
+    with pytest.raises(ConfigError, match="gen-controller report"):
+        atomic_write_tree(tmp_path / "empty", {"manifest.json": b"{}"})
+    # a forged stamp (a symlink, another format) does not count
+    (user / STAMP).symlink_to(tmp_path / "empty" / STAMP)
+    with pytest.raises(ConfigError, match="not written by gen-controller"):
+        atomic_write_tree(user, {"report.md": b"{}"}, kind="report")
+
+
+def test_exchange_swaps_two_folders(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x").write_text("A")
+    (b / "x").write_text("B")
+    if not exchange(a, b):
+        pytest.fail("renameat2(RENAME_EXCHANGE) unavailable here: Linux >= 3.15 with glibc >= 2.28 expected")
+    assert (a / "x").read_text() == "B" and (b / "x").read_text() == "A"
+
+
+def test_two_rename_fallback_gives_the_same_tree(tmp_path, monkeypatch):
+    atomic_write_tree(tmp_path / "o", {"manifest.json": b"1"})
+    monkeypatch.setenv("_GEN_CONTROLLER_NO_EXCHANGE", "1")
+    assert exchange(tmp_path / "o", tmp_path / "o") is False
+    atomic_write_tree(tmp_path / "o", {"manifest.json": b"2", "k/z.c": b"z"})
+    assert _tree(tmp_path / "o") == {STAMP: stamp_bytes("emit"), "manifest.json": b"2", "k/z.c": b"z"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+
+
+def test_recover_restores_a_missing_output_and_removes_strays(tmp_path):
+    """What a SIGKILL between the fallback's two renames leaves: output missing, old aside, new staged."""
+    old = tmp_path / ".o.old.k1ll3d"
+    old.mkdir()
+    (old / STAMP).write_bytes(stamp_bytes("emit"))
+    (old / "manifest.json").write_text("old")
+    (tmp_path / ".o.new.k1ll3d").mkdir()
+    (tmp_path / ".o.probe.k1ll3d").mkdir()
+    (tmp_path / ".other.new.keep").mkdir()            # another output's: not ours to touch
+    done = recover(tmp_path / "o")
+    assert done[0].startswith("restored") and len(done) == 3
+    assert (tmp_path / "o" / "manifest.json").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.new.keep", "o"]
+    # the checks before a write do the same
+    (tmp_path / ".o.new.again").mkdir()
+    check_output_dir(tmp_path / "o")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.new.keep", "o"]
+
+
+def test_unstamped_old_aside_is_not_restored(tmp_path):
+    (tmp_path / ".o.old.x").mkdir()
+    (tmp_path / ".o.old.x" / "manifest.json").write_text("{}")
+    recover(tmp_path / "o")
+    assert not (tmp_path / "o").exists()
 
 
 def test_unwritable_places_are_one_line_errors(tmp_path):
     """Root passes os.access everywhere; /proc cannot hold a new folder whatever the permissions."""
-    from codegen.errors import ConfigError
-    for bad in ("/proc/regen-out", str(tmp_path / "file.txt" / "x")):
-        (tmp_path / "file.txt").write_text("")
+    (tmp_path / "file.txt").write_text("")
+    for bad in ("/proc/regen-out", str(tmp_path / "file.txt" / "x"), "", "x" * 300, "/"):
         with pytest.raises(ConfigError) as ei:
             atomic_write_tree(bad, {"manifest.json": b"{}"})
         assert "\n" not in str(ei.value)
+
+
+def test_lock_is_reentrant_within_a_process(tmp_path):
+    with fsutil._parent_lock(tmp_path):
+        atomic_write_tree(tmp_path / "o", {"a": b"1"})   # takes the same lock again: must not block
+    assert (tmp_path / "o" / "a").read_bytes() == b"1"

@@ -124,3 +124,54 @@ def test_sensor_plausibility_ranges_reach_the_c_and_the_dbc(tmp_path):
     db = cantools.database.load_string(dbc.dbc_text(dbc.network(q)), database_format="dbc")
     sig = db.get_message_by_name("SuspSensor").get_signal_by_name("BodyVelocity")
     assert sig.maximum >= 1.5 and sig.minimum <= -1.5 and sig.scale * 32767 < 5.0   # finer than the default
+
+
+# ---- hostile files (issue 12, defects 1-3, 13, 16, 17) ----------------------------------------
+
+def test_utf8_bom_is_skipped(tmp_path):
+    f = tmp_path / "bom.toml"
+    f.write_bytes(b"\xef\xbb\xbf[vehicle]\nms = 330.0\n")
+    assert P.load(f).vehicle.ms == 330.0
+
+
+@pytest.mark.parametrize("data, needle", [
+    (b"[vehicle]\nms = " + b"9" * 400 + b"\n", "vehicle.ms"),
+    (b"[vehicle]\nms = " + b"9" * 5000 + b"\n", "4300 digits"),
+    (b"x = " + b"[" * 50_000 + b"]" * 50_000 + b"\n", "nested too deeply"),
+    (b"a" + b".a" * 50_000 + b" = 1\n", "nested more than 32"),
+    (b"[vehicle]\nms = 1.0 # \xff\n", "not UTF-8"),
+    (b"[vehicle]\nms = 1\n" + b"#" * (P.MAX_CONFIG_BYTES + 1), "larger than 1 MiB"),
+    (b'[design]\nmode = "' + b"m" * 100_000 + b'"\n', "design.mode"),
+])
+def test_hostile_file_is_one_short_line(tmp_path, data, needle):
+    f = tmp_path / "c.toml"
+    f.write_bytes(data)
+    with pytest.raises(ConfigError) as ei:
+        P.load(f)
+    msg = str(ei.value)
+    assert needle in msg and "\n" not in msg and len(msg) < 400
+
+
+def test_special_files_refused_without_reading(tmp_path):
+    import os
+    os.mkfifo(tmp_path / "fifo")
+    for path, needle in (("/dev/zero", "device"), (tmp_path / "fifo", "FIFO"), (tmp_path, "directory"),
+                         ("", "must name")):
+        with pytest.raises(ConfigError, match=needle) as ei:
+            P.load(path)
+        assert str(ei.value).startswith(f"--config = {str(path)!r}")
+
+
+def test_sensor_ranges_bounded_by_the_limits():
+    prm = P.load(None)
+    with pytest.raises(ConfigError, match="limits.hmax"):
+        P.override(prm, "sensors", stroke_range=prm.limits.hmax / 2)
+    with pytest.raises(ConfigError, match="umax / motor.phi"):
+        P.override(prm, "sensors", current_range=prm.i_max * 0.9)
+    assert P.override(prm, "sensors", stroke_range=prm.limits.hmax).sensors.stroke_range == prm.limits.hmax
+
+
+def test_road_shorter_than_one_upper_sample_refused():
+    prm = P.override(P.load(None), "sampling", rate_upper=10.0, rate_lower=100.0)
+    with pytest.raises(ConfigError, match="road.duration"):
+        P.override(prm, "road", duration=0.05)

@@ -8,6 +8,7 @@ import struct
 import pytest
 
 from codegen.cli import main
+from codegen.fsutil import stamp_bytes
 
 FIGURES = ("bump_body_acc.png", "bump_stroke_ratio.png", "bump_tyre_load_ratio.png", "bump_force.png",
            "bump_current.png", "road_time.png", "road_psd.png", "powers.png", "tradeoff.png")
@@ -25,7 +26,8 @@ def test_report_end_to_end(tmp_path, capsys):
     cfg.write_text("[road]\nduration = 4.0\n")
     out = tmp_path / "rep"
     (out).mkdir()
-    (out / "report.md").write_text("old")          # an earlier report: replaced as a whole, atomically
+    (out / ".gen-controller-output").write_bytes(stamp_bytes("report"))  # an earlier report (stamped):
+    (out / "report.md").write_text("old")                                # replaced as a whole, atomically
     (out / "stale.txt").write_text("old")
     assert main(["report", "--config", str(cfg), "--out", str(out)]) == 0
     cap = capsys.readouterr()
