@@ -21,7 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, help="vehicle speed in km/h (default: bump/road speed)")
     p.add_argument("--duration", type=float, help="simulated time in s")
     p.add_argument("--seed", type=int, help="random-road seed (default: road.seed)")
-    p.add_argument("--substeps", type=int, default=1, help="plant steps per lower-loop sample (default 1)")
+    p.add_argument("--substeps", type=int, default=1, help="plant steps per lower-loop sample (default 1, at most 1000); a run "
+                   "over the memory budget (2 GiB, $GEN_CONTROLLER_MEMORY_BUDGET_MB) is refused before it starts")
     add_config_argument(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically)")
