@@ -131,7 +131,11 @@ def _parent_lock(parent: Path):
         finally:
             _locks[key] -= 1
         return
-    fd = os.open(parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        fd = os.open(parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError:  # an unreadable folder cannot be locked: go on unlocked, the write reports errors
+        yield
+        return
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
@@ -271,11 +275,7 @@ def check_output_file(path: str | Path, field: str) -> Path:
             raise ConfigError(field, str(p), "must be a file path, not a directory")
         if not stat.S_ISREG(st.st_mode):
             raise ConfigError(field, str(p), "is a device, FIFO or socket; allowed a regular file or a new path")
-    parent = p.parent if str(p.parent) else Path(".")
-    if _lstat(parent, field) is None or not parent.is_dir():
-        raise ConfigError(field, str(p), "its folder does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(field, str(p), "its folder is not writable")
+    check_writable_dir(p.parent, field)  # its folder exists or can be created
     return p
 
 
@@ -303,11 +303,16 @@ def check_output_dir(out_dir: str | Path, field: str = "--out", marker: str | No
     if Path.cwd() == absolute or Path.cwd().is_relative_to(absolute):
         raise ConfigError(field, str(out), "must not be the current folder or one above it")
     try:
-        absolute.parent.mkdir(parents=True, exist_ok=True)
-        with _parent_lock(absolute.parent):
-            _note(recover(absolute), out)
-            _check_owned(absolute, out, field, kind)
-            os.rmdir(tempfile.mkdtemp(prefix=f".{absolute.name}.probe.", dir=absolute.parent))
+        if absolute.parent.is_dir():
+            with _parent_lock(absolute.parent):
+                _note(recover(absolute), out)
+                _check_owned(absolute, out, field, kind)
+                os.rmdir(tempfile.mkdtemp(prefix=f".{absolute.name}.probe.", dir=absolute.parent))
+        else:  # nothing is created before the write itself: probe the nearest existing folder
+            ancestor = absolute.parent
+            while not ancestor.is_dir():
+                ancestor = ancestor.parent
+            os.rmdir(tempfile.mkdtemp(prefix=".gen-controller.probe.", dir=ancestor))
     except OSError as exc:
         raise ConfigError(field, str(out), f"cannot be written ({exc.strerror or exc})") from None
     return out
@@ -381,6 +386,7 @@ def atomic_write_tree(out_dir: str | Path, files: dict[str, bytes], field: str =
     out = check_output_dir(out_dir, field, kind=kind)
     absolute = Path(os.path.abspath(out))
     try:
+        absolute.parent.mkdir(parents=True, exist_ok=True)
         with _parent_lock(absolute.parent):
             _check_owned(absolute, out, field, kind)   # again: the folder may have changed meanwhile
             _swap_tree(absolute, {**files, STAMP: stamp_bytes(kind)})

@@ -251,7 +251,10 @@ CASES = [
     ("csv-empty", SIM + ["--csv", ""], None, "--csv = ''", None),
     ("csv-name-too-long", SIM + ["--csv", LONG_NAME], None, "File name too long", None),
     ("csv-path-too-long", SIM + ["--csv", LONG_PATH], None, "File name too long", None),
-    ("csv-missing-folder", SIM + ["--csv", "nothere/x.csv"], None, "does not exist", None),
+    ("csv-under-a-file", SIM + ["--csv", "precious.txt/x.csv"], None, "--csv", None),
+    ("csv-new-folder-bad-option", SIM + ["--csv", "new/deeper/x.csv", "--substeps", "0"], None, "--substeps", None),
+    ("out-new-folder-bad-option", ["emit", "--scheme", "S1", "--out", "new/deeper/o", "--precision", "fixed8"],
+     None, "--precision", None),
     # ---- run size and options (defects 5, 14, 15, 18) ----------------------------------------
     ("substeps-1e8", SIM + ["--substeps", "100000000"], None, "--substeps", None),
     ("substeps-0", SIM + ["--substeps", "0"], None, "--substeps", None),
