@@ -24,7 +24,6 @@ Makefile, CMakeLists.txt and the manifest around them.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import importlib
 import json
@@ -36,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .designs import DEFAULT_SCHEMES, design_for
 from .errors import ConfigError
 
 PRECISIONS = ("float", "double", "fixed16", "fixed32")
 TARGETS = ("host", "cortex-m4f", "cortex-m0")
-DEFAULT_SCHEMES = ("S1", "S2", "S3")
 GENERATOR = f"regen-suspension-codegen {__version__}"
 
 NOT_GUARANTEED = {
@@ -372,7 +371,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
 
     Options override ``params.sampling``; errors name the CLI option (``--rate-upper`` ...).
     ``design``: a :class:`~codegen.synthesis.Design` to discretize instead of a fresh synthesis
-    (e.g. :func:`recorded_designs`); it must be for these params (without the overrides).
+    (e.g. :func:`codegen.designs.load_design`); it must be for these params (without the overrides).
     """
     from . import params as P
     from .discretize import METHODS, InputRanges, discretize
@@ -404,6 +403,8 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
             raise
     if design is None:
         design = design_for(params, scheme, mode, design_envelope)
+    elif design.scheme != scheme:
+        raise ConfigError("--scheme", scheme, f"the design is for {design.scheme}")
     elif changes:
         design = replace(design, params=params)
     dd = discretize(design, realization=realization,
@@ -488,97 +489,20 @@ def params_digest(dd) -> str:
     return dd.design.params.digest()
 
 
-def _read_record(root: str | Path, scheme: str, digest: str):
-    """(controller, gamma) recorded in ``root/scheme/manifest.json`` for inputs ``digest`` (paper
-    mode, float), or None."""
-    from .synthesis import StateSpace
-    path = Path(root) / scheme / "manifest.json"
-    try:
-        m = json.loads(path.read_text())
-        if not (m.get("inputs_sha256") == digest and m.get("mode") == "paper"
-                and m.get("scheme") == scheme and m.get("precision") == "float"):
-            return None
-        k = m["controller"]
-        return StateSpace(*(np.array(k[n], float) for n in "ABCD")), float(m["gamma"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def recorded_designs(root: str | Path, params) -> dict:
-    """The designs recorded in ``root/S*/manifest.json`` that are valid for ``params``.
-
-    A manifest counts when it is this generator's, paper mode, float, and its ``inputs_sha256`` is
-    ``params.digest()``; its ``controller`` (10 significant digits) and ``gamma`` are verified again
-    (:func:`codegen.synthesis.from_controller`). Returns {scheme: Design}; schemes without a valid
-    record are left out (they are synthesized afresh).
-    """
-    from .synthesis import from_controller
-    out = {}
-    for scheme in DEFAULT_SCHEMES:
-        rec = _read_record(root, scheme, params.digest())
-        if rec is not None:
-            out[scheme] = from_controller(params, scheme, "paper", rec[0], rec[1], f"{scheme}/manifest.json")
-    return out
-
-
-def default_emissions(params=None, recorded: str | Path | None = None) -> dict[str, Emission]:
+def default_emissions(params=None, *, resynthesize: bool = False) -> dict[str, Emission]:
     """The designs of ``generated/``: S1, S2, S3 on ``params`` (default: the paper's), paper mode, float.
 
-    ``recorded``: a folder laid out like ``generated/``; the designs recorded there
-    (:func:`recorded_designs`) are rendered instead of synthesized afresh, so that the same
-    folder regenerates byte-identically on any machine (the LMI optimum's controller is not
-    unique to 10 digits across BLAS kernels and solver releases; its gamma is)."""
-    from . import params as P
-    params = params if params is not None else P.load(None)
-    designs = recorded_designs(recorded, params) if recorded is not None else {}
-    return {s: build(params, s, mode="paper", precision="float",
-                     design=designs.get(s) or recordable_design(params, s)) for s in DEFAULT_SCHEMES}
-
-
-RECORDED_ROOT = Path(__file__).resolve().parents[1] / "generated"   # the repository's generated/
-
-
-def _synthesis_key(params) -> str:
-    """Digest of the inputs the continuous design depends on (sampling, road and sensor ranges
-    do not enter the LMIs; the current loop is designed again for the caller's params)."""
-    from . import params as P
-    return replace(params, sampling=P.Sampling(), road=P.Road(), sensors=P.Sensors()).digest()
-
-
-@functools.lru_cache(maxsize=64)
-def design_for(params, scheme: str, mode: str | None = None, design_envelope: bool = False):
-    """The continuous design every command renders or simulates.
-
-    Paper mode: for the built-in default synthesis inputs, the design recorded in the repository's
-    ``generated/`` (verified again for ``params``), so that emit, simulate, report and the tests use
-    the same controllers on every machine; otherwise (or where no record exists, e.g. an installed
-    wheel) a fresh synthesis in the form the manifest records (:func:`recordable_design`: the
-    controller to 10 digits, verified again). Other modes: :func:`synthesize_cached`.
+    The controllers are :func:`codegen.designs.design_for`'s: the packaged designs for the built-in
+    synthesis inputs (byte-identical output on any machine), a fresh synthesis otherwise.
+    ``resynthesize``: solve the LMIs afresh even where a packaged design applies (the written
+    folder then shows what this machine's solver makes; nothing later reads it back).
     """
     from . import params as P
-    from .synthesis import from_controller, synthesize_cached
-    mode_ = mode or params.design.mode
-    if mode_ == "paper" and not design_envelope and scheme in DEFAULT_SCHEMES:
-        default = P.load(None)
-        if _synthesis_key(params) == _synthesis_key(default):
-            rec = _read_record(RECORDED_ROOT, scheme, default.digest())
-            if rec is not None:
-                return from_controller(params, scheme, "paper", rec[0], rec[1],
-                                       f"generated/{scheme}/manifest.json")
-    if mode_ == "paper" and not design_envelope:
-        return recordable_design(params, scheme)
-    return synthesize_cached(params, scheme, mode, design_envelope)
-
-
-def recordable_design(params, scheme: str):
-    """A fresh paper-mode synthesis as the manifest records it: controller to 10 significant
-    digits, gamma to 6, verified again. Rendering from it makes a written folder a fixed point:
-    its manifest holds exactly the design its code was rendered from."""
-    from .synthesis import StateSpace, from_controller, synthesize_cached
-    d = synthesize_cached(params, scheme, "paper")
-    ctrl = StateSpace(*(np.array(_mat(getattr(d.controller, n))) for n in "ABCD"))
-    return from_controller(params, scheme, "paper", ctrl, _round(d.gamma, 6), "a fresh synthesis",
-                           solver={**d.solver, "name": d.solver.get("name", "synthesized")})
+    from .synthesis import synthesize_cached
+    params = params if params is not None else P.load(None)
+    return {s: build(params, s, mode="paper", precision="float",
+                     design=synthesize_cached(params, s, "paper") if resynthesize else None)
+            for s in DEFAULT_SCHEMES}
 
 
 def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:

@@ -65,17 +65,36 @@ def _cases(params: Params) -> list[tuple[str, str, str | None, bool]]:
     return cases
 
 
-def run_all(params: Params, stream=None) -> dict:
+def _given(designs, params: Params) -> dict:
+    """{(scheme, mode, envelope): Design} of the designs the user gave (``report --design``)."""
+    from .errors import ConfigError
+    cases = {(s, m, e) for _, s, m, e in _cases(params) if m is not None}
+    out = {}
+    for d in designs or ():
+        key = (d.scheme, d.mode, d.envelope is not None)
+        if key not in cases:
+            raise ConfigError("--design", d.solver.get("design_file", d.scheme), "matches no report case "
+                              "(S1-S3 paper, or rigorous designed at the envelope)")
+        out[key] = d
+    return out
+
+
+def run_all(params: Params, stream=None, designs=None) -> dict:
     """All simulations of the report. Returns {"bump": [Run], "road": [Run], "envelope": [Run],
-    "designs": {label: Design}, "skipped": {label: reason}, "road_obj": Road}."""
+    "designs": {label: Design}, "skipped": {label: reason}, "road_obj": Road}.
+
+    ``designs``: Designs (e.g. :func:`codegen.designs.load_design`'s) replacing the default design
+    of the case with their scheme, mode and envelope."""
     stream = stream or sys.stderr
     bump_road = R.bump(params)
     rr = params.road
     rand_road = R.iso8608(rr.iso_class, rr.speed_kmh, rr.duration, rr.seed)
     out: dict = {"bump": [], "road": [], "envelope": [], "designs": {}, "skipped": {}, "road_obj": rand_road}
+    given = _given(designs, params)
     for label, scheme, mode, env in _cases(params):
         try:
-            up, lo, design = controllers(params, scheme, mode or "paper", design_envelope=env)
+            up, lo, design = controllers(params, scheme, mode or "paper", design_envelope=env,
+                                         design=given.get((scheme, mode, env)))
         except InfeasibleDesign as err:
             out["skipped"][label] = str(err)
             continue
@@ -387,9 +406,9 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
     return "\n".join(L)
 
 
-def build_report(params: Params, stream=None) -> dict[str, bytes]:
+def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     """Run everything and return {relative path: bytes} of the report."""
-    res = run_all(params, stream)
+    res = run_all(params, stream, designs)
     files: dict[str, bytes] = {}
     title_b = (f"Bump Am = {params.bump.height:g} m, L = {params.bump.length:g} m at {params.bump.speed_kmh:g} km/h")
     for q in QUANTITIES:
@@ -410,10 +429,11 @@ def build_report(params: Params, stream=None) -> dict[str, bytes]:
     return files
 
 
-def write_report(params: Params, out_dir: str, stream=None) -> dict[str, bytes]:
-    """Build the report and replace ``out_dir`` with it atomically."""
+def write_report(params: Params, out_dir: str, stream=None, designs=None) -> dict[str, bytes]:
+    """Build the report and replace ``out_dir`` with it atomically (``designs``: see :func:`run_all`)."""
     from .fsutil import atomic_write_tree, check_output_dir
     check_output_dir(out_dir, "--out", "report.md")  # before the minutes of simulation
-    files = build_report(params, stream)
+    _given(designs, params)                           # refuse a design no case uses, before that too
+    files = build_report(params, stream, designs)
     atomic_write_tree(out_dir, files, marker="report.md")
     return files

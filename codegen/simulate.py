@@ -68,6 +68,7 @@ import scipy.linalg as sla
 
 from . import energy as E
 from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step
+from .designs import design_for
 from .discretize import DiscreteStateSpace, discretize_controller
 from .errors import ConfigError, UserError
 from .params import Params
@@ -176,8 +177,9 @@ class OpenCircuit(ShortCircuit):
 
 
 def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str = "discrete",
-                design_envelope: bool = False):
-    """(upper, lower, design) for a scheme: S1/S2/S3 from :func:`codegen.emit.design_for`, or a passive one.
+                design_envelope: bool = False, design=None):
+    """(upper, lower, design) for a scheme: S1/S2/S3 from :func:`codegen.designs.design_for` (or the
+    given ``design``, e.g. :func:`codegen.designs.load_design`'s), or a passive one.
 
     ``upper``: "discrete" (``params.sampling`` rate, method, prewarp, delay) or "continuous".
     ``design`` is None for the passive references. Raises InfeasibleDesign if there is no design.
@@ -189,8 +191,10 @@ def controllers(params: Params, scheme: str, mode: str = "paper", *, upper: str 
         return None, ShortCircuit(ts_l), None
     if scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
-    from .emit import design_for
-    design = design_for(params, scheme, mode, design_envelope)
+    if design is None:
+        design = design_for(params, scheme, mode, design_envelope)
+    elif design.scheme != scheme:
+        raise ConfigError("--scheme", scheme, f"the design is for {design.scheme}")
     if upper == "continuous":
         up = ContinuousUpper(design.controller, params)
     elif upper == "discrete":
@@ -639,9 +643,11 @@ def _label(upper, lower) -> str:
 
 
 def run(params: Params, scheme: str, road: Road, mode: str = "paper", *, upper: str = "discrete",
-        design_envelope: bool = False, **kwargs) -> SimResult:
-    """Simulate a scheme (S1/S2/S3 or a passive reference) on a road with the reference controllers."""
-    up, lo, _ = controllers(params, scheme, mode, upper=upper, design_envelope=design_envelope)
+        design_envelope: bool = False, design=None, **kwargs) -> SimResult:
+    """Simulate a scheme (S1/S2/S3 or a passive reference) on a road with the reference controllers
+    (``design``: the continuous design to use instead of :func:`codegen.designs.design_for`'s)."""
+    up, lo, _ = controllers(params, scheme, mode, upper=upper, design_envelope=design_envelope,
+                            design=design)
     return simulate(params, road, up, lo, label=kwargs.pop("label", scheme), **kwargs)
 
 

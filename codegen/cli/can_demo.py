@@ -21,6 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="pace the plant by the wall clock at the upper rate (default: lock-step)")
     p.add_argument("--regen", action="store_true", help="ECU requests REGEN_ONLY instead of ACTIVE")
+    p.add_argument("--design", metavar="FILE", help="design file (synth --save) for the ECU instead of the default")
     p.add_argument("--out", default="can-demo", help="output folder (replaced atomically; default ./can-demo)")
     add_config_argument(p)
     p.set_defaults(func=run)
@@ -47,8 +48,13 @@ def run(args: argparse.Namespace) -> int:
     if vcan.backend() is None:
         raise UserError(vcan.unavailable_reason())
     road = R.from_params(prm, args.road, duration=args.duration)
+    emission = None
+    if args.design is not None:
+        from ..designs import load_design
+        from ..emit import build
+        emission = build(prm, args.scheme, design=load_design(args.design, prm))
     with tempfile.TemporaryDirectory(prefix="can-demo-") as td:
-        bench = S.prepare(prm, args.scheme, road, td)
+        bench = S.prepare(prm, args.scheme, road, td, emission=emission)
         sc = S.Scenario("demo", realtime=args.realtime, regen=args.regen, candump=True)
         res = S.run(bench, [sc], timeout=120.0 + 4.0 * road.duration)[0]
         sil_q = reference.in_process(prm, road, bench.emission, bench.net)

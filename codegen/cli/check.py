@@ -2,14 +2,15 @@
 
 Two questions, both must hold:
 
-1. rendering: the designs recorded in the folder's manifests, verified again, regenerate every
-   file byte for byte (templates, discretization and emission unchanged);
-2. synthesis: a fresh LMI solution for each scheme reaches the recorded gamma (relative 1e-5) and
-   its verified closed-loop H-infinity norm agrees with the recorded design's (relative 1e-4).
+1. rendering: the packaged designs (``codegen/data/designs``), verified again, render every file
+   of the folder byte for byte (templates, discretization and emission unchanged, nothing missing,
+   nothing extra);
+2. synthesis: a fresh LMI solution for each scheme reaches the packaged gamma (relative 1e-5) and
+   its verified closed-loop H-infinity norm agrees with the packaged design's (relative 1e-4).
    The controllers themselves are not compared: the optimum is unique in gamma, not in the
    controller (another BLAS kernel or solver release moves it).
 
-Exit 0 if both hold, 1 (with a one-line summary) if not.
+Exit 0 if both hold, 1 (with a one-line summary) if not; 2 if ``--dir`` is not a folder.
 """
 
 from __future__ import annotations
@@ -31,30 +32,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from .. import params as P
-    from ..emit import DEFAULT_SCHEMES, default_emissions, diff_tree, tree_files
+    from ..designs import DEFAULT_SCHEMES, packaged_designs
+    from ..emit import default_emissions, diff_tree, tree_files
+    from ..errors import ConfigError
     from ..synthesis import synthesize_cached
 
+    if not Path(args.dir).is_dir():
+        raise ConfigError("--dir", args.dir, "no such folder (a folder written by `gen-controller`)"
+                          if not Path(args.dir).exists() else "must be a folder written by `gen-controller`")
     params = P.load(args.config)
-    emissions = default_emissions(params, recorded=args.dir)
+    packaged = packaged_designs(params)  # refuses (one line) parameters the packaged designs are not for
+    emissions = default_emissions(params)
     diffs = diff_tree(args.dir, tree_files(emissions))
-    missing = [s for s in DEFAULT_SCHEMES if emissions[s].discrete.design.solver.get("name") != "recorded"]
-    if missing:
-        diffs = [f"no valid recorded design for {s}" for s in missing] + diffs
     for s in DEFAULT_SCHEMES:
-        rec = emissions[s].discrete.design
+        rec = packaged[s]
         fresh = synthesize_cached(params, s, "paper")
         dg = abs(fresh.gamma - rec.gamma) / rec.gamma
         dn = abs(fresh.verification.hinf_norm - rec.verification.hinf_norm) / rec.verification.hinf_norm
         if dg > GAMMA_RTOL or dn > NORM_RTOL:
-            diffs.append(f"{s}: a fresh synthesis gives gamma {fresh.gamma:.7g} (recorded {rec.gamma:.7g}), "
-                         f"verified H-inf {fresh.verification.hinf_norm:.7g} (recorded "
-                         f"{rec.verification.hinf_norm:.7g}); run `gen-controller --resynthesize`")
+            diffs.append(f"{s}: a fresh synthesis gives gamma {fresh.gamma:.7g} (packaged {rec.gamma:.7g}), "
+                         f"verified H-inf {fresh.verification.hinf_norm:.7g} (packaged "
+                         f"{rec.verification.hinf_norm:.7g}); save a new design with `gen-controller synth "
+                         f"--scheme {s} --mode paper --save codegen/data/designs/{s}.json`")
     if diffs:
         more = f" (+{len(diffs) - 3} more)" if len(diffs) > 3 else ""
         print(f"gen-controller check: {args.dir} is stale: {len(diffs)} difference(s): "
               f"{'; '.join(diffs[:3])}{more}; run `gen-controller` to regenerate", file=sys.stderr)
         return 1
-    print(f"{args.dir}: up to date (recorded designs re-render byte for byte; a fresh synthesis "
-          f"reaches the recorded gamma)")
+    print(f"{args.dir}: up to date (the packaged designs render it byte for byte; a fresh synthesis "
+          f"reaches the packaged gamma)")
     return 0

@@ -13,7 +13,10 @@ def hz(text: str) -> float:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emit", help="generate C for one scheme (method, rates, precision, target)")
-    p.add_argument("--scheme", required=True, help="S1, S2 or S3")
+    p.add_argument("--scheme", help="S1, S2 or S3 (required unless --design gives it)")
+    p.add_argument("--design", metavar="FILE",
+                   help="design file to render (`gen-controller synth --save FILE`) instead of the "
+                        "default design (packaged paper designs, or a fresh synthesis)")
     p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
     p.add_argument("--method", help="tustin | zoh (default: sampling.method)")
     p.add_argument("--prewarp", type=hz, metavar="HZ", help="tustin prewarp frequency (Hz)")
@@ -34,13 +37,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
     from ..emit import build
+    from ..errors import ConfigError
     from ..fsutil import check_output_dir
 
     check_output_dir(args.out, "--out")  # fail before the (slower) design
-    em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
+    prm = P.load(args.config)
+    design = None
+    if args.design is not None:
+        from ..designs import load_design
+        for opt, val in (("--mode", args.mode), ("--design-envelope", args.design_envelope or None)):
+            if val is not None:
+                raise ConfigError(opt, val, "not allowed with --design (the design file fixes it)")
+        design = load_design(args.design, prm)
+        if args.scheme is not None and args.scheme != design.scheme:
+            raise ConfigError("--scheme", args.scheme, f"the --design file is for {design.scheme}")
+    scheme = args.scheme or (design.scheme if design is not None else None)
+    if scheme is None:
+        raise ConfigError("--scheme", None, "required (S1, S2 or S3) unless --design FILE gives it")
+    em = build(prm, scheme, mode=args.mode, method=args.method,
                rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
                delay=args.delay, precision=args.precision, target=args.target,
-               realization=args.realization, design_envelope=args.design_envelope)
+               realization=args.realization, design_envelope=args.design_envelope, design=design)
     em.write(args.out, "--out")
     import sys
 

@@ -3,10 +3,12 @@
 S1, S2 and S3 on the built-in (paper) parameters, paper mode, float, one folder each under ``--out``
 (default ./generated). Each folder is replaced atomically.
 
-A folder whose manifest records a design for the same inputs is regenerated from that recorded
-controller (verified again), not from a fresh synthesis: the LMI optimum's gamma is unique, its
-controller is not (another BLAS kernel or solver release moves it), and the recorded design is what
-makes the output byte-reproducible on any machine. ``--resynthesize`` solves the LMIs afresh.
+The controllers are the designs shipped in the package (``codegen/data/designs``) whenever the
+synthesis inputs are the built-in ones, a fresh synthesis otherwise (:func:`codegen.designs.design_for`):
+the LMI optimum's gamma is unique, its controller is not (another BLAS kernel or solver release
+moves it), and a fixed design is what makes the output byte-reproducible on any machine. The
+output folder is never read. ``--resynthesize`` renders a fresh synthesis instead of the packaged
+designs (to see what this machine's solver makes; it changes nothing later commands use).
 """
 
 from __future__ import annotations
@@ -20,34 +22,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="write S1, S2, S3 (paper mode, float) to ./generated (the default)")
     p.add_argument("--out", default="generated", metavar="DIR", help="output folder (default ./generated)")
     p.add_argument("--resynthesize", action="store_true",
-                   help="solve the LMIs afresh instead of using the designs recorded in --out")
+                   help="render a fresh LMI synthesis instead of the packaged designs (output only: "
+                        "later commands still use the packaged designs)")
     add_config_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
     from pathlib import Path
 
     from .. import params as P
-    from ..emit import default_emissions
-    from ..emit import DEFAULT_SCHEMES
+    from ..emit import DEFAULT_SCHEMES, default_emissions, warnings
     from ..fsutil import check_output_dir
 
     out = Path(args.out)
     for scheme in DEFAULT_SCHEMES:
         check_output_dir(out / scheme, "--out")
     params = P.load(args.config)
-    recorded = None if getattr(args, "resynthesize", False) else out
-    emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
-    import sys
-
-    from ..emit import warnings
+    # everything is designed and verified before anything is written
+    emissions = default_emissions(params, resynthesize=bool(getattr(args, "resynthesize", False)))
     for scheme, em in emissions.items():
         em.write(out / scheme, "--out")
         for warn in warnings(em.manifest):
             print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
         v = em.discrete.verification
-        src = "recorded design" if em.discrete.design.solver.get("name") == "recorded" else "synthesized"
+        src = "packaged design" if "design_file" in em.discrete.design.solver else "synthesized"
         print(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
               f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
     return 0

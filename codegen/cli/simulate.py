@@ -15,6 +15,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
+    p.add_argument("--design", metavar="FILE", help="design file (synth --save) to simulate instead of the default")
     p.add_argument("--upper", default="discrete", help="discrete (sampled, as the C runs; default) or continuous")
     p.add_argument("--road", default="bump", help="bump (default), iso8608, step or sweep")
     p.add_argument("--class", dest="iso_class", help="ISO 8608 class A-H (default: road.iso_class)")
@@ -93,6 +94,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--mode" if args.mode is not None else "--design-envelope",
                           args.mode if args.mode is not None else True,
                           f"not allowed with --scheme {args.scheme} (no controller is designed)")
+    design = None
+    if args.design is not None:  # the file fixes scheme and mode
+        from ..designs import load_design
+        if passive or args.mode is not None or args.design_envelope:
+            raise ConfigError("--design", args.design, "not allowed with a passive --scheme, --mode or --design-envelope")
+        design = load_design(args.design, prm)
+        if design.scheme != args.scheme:
+            raise ConfigError("--scheme", args.scheme, f"the --design file is for {design.scheme}")
     if args.road != "iso8608":
         for opt, val in (("--class", args.iso_class), ("--seed", args.seed)):
             if val is not None:
@@ -114,8 +123,8 @@ def run(args: argparse.Namespace) -> int:
         check_writable_dir(Path(args.csv).resolve().parent, "--csv")
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
-    mode = None if passive else (args.mode or prm.design.mode)
-    res = sim_run(prm, args.scheme, road, mode or "paper", upper=args.upper,
+    mode = None if passive else (design.mode if design else (args.mode or prm.design.mode))
+    res = sim_run(prm, args.scheme, road, mode or "paper", upper=args.upper, design=design,
                   design_envelope=args.design_envelope, substeps=args.substeps,
                   progress=progress_bar(f"{args.scheme} {road.name}"))
     m = metrics(res, prm)

@@ -18,6 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="rigorous mode: design for envelope_margin x the largest guaranteed rho")
     add_config_argument(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--save", metavar="FILE", help="write the verified design as a design file (JSON, "
+                   "codegen/data/design.schema.json) for --design FILE of emit, simulate, report, can-demo")
     p.set_defaults(func=run)
 
 
@@ -62,12 +64,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(MODES))
     from ..synthesis import synthesize
 
+    if args.save:  # refuse an unusable path before the (slow) solver runs
+        from pathlib import Path
+
+        from ..fsutil import check_writable_dir
+        if Path(args.save).is_dir():
+            raise ConfigError("--save", args.save, "must be a file path, not a directory")
+        check_writable_dir(Path(args.save).resolve().parent, "--save")
     try:
         d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
     except InfeasibleDesign as err:
         if args.json and isinstance(err.result, dict):
             print(json.dumps(err.result, indent=2))
         raise
+    if args.save:
+        from ..designs import save_design
+        save_design(d, args.save, "--save")
     if args.json:
         json.dump(d.to_json(), sys.stdout, indent=2)
         print()

@@ -211,25 +211,38 @@ def _verified(params: Params, scheme: str, mode: str, p: Plant, ctrl: StateSpace
 
 
 def from_controller(params: Params, scheme: str, mode: str, controller: StateSpace, gamma: float,
-                    source: str, solver: dict | None = None) -> Design:
-    """A Design from a recorded controller (e.g. the ``controller`` of a committed manifest).
+                    source: str, solver: dict | None = None, *, rho: float | None = None,
+                    envelope: Envelope | None = None) -> Design:
+    """A Design from a given controller (e.g. the ``controller`` of a design file).
 
     The controller is verified exactly like a fresh one (closed-loop stability, H-infinity norm
-    <= gamma within ``design.hinf_tolerance``, rigorous peaks), from its own closed loop; ``gamma``
-    is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in the
-    controller (another BLAS kernel or solver release moves it, S3's by 20-40 %), so a
+    <= gamma within ``design.hinf_tolerance``, rigorous peaks at ``rho``), from its own closed loop;
+    ``gamma`` is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in
+    the controller (another BLAS kernel or solver release moves it, S3's by 20-40 %), so a
     recorded design is what makes generated code byte-reproducible across machines.
+
+    Parameters
+    ----------
+    rho : road energy (m^2/s) of the peak bounds; default ``params.rho`` (an envelope design has
+        its own, smaller rho).
+    envelope : the guaranteed envelope recorded with a ``--design-envelope`` design.
+
+    Raises
+    ------
+    VerificationError : the controller does not verify (message names scheme and mode, not a file:
+        :func:`codegen.designs.load_design` adds the file).
     """
     if scheme not in SCHEMES:
         raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEMES))
     if mode not in MODES:
         raise ConfigError("--mode", mode, "allowed one of " + ", ".join(MODES))
     p = plant(params, scheme)
-    rho = params.rho
+    rho = params.rho if rho is None else float(rho)
     ver = _verified(params, scheme, mode, p, controller, rho, float(gamma), float("nan"))
     return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(gamma), controller=controller,
                   verification=ver, current_loop=design_current_loop(params),
                   solver=solver or {"name": "recorded", "source": source}, split_condition=float("nan"),
+                  envelope=envelope,
                   notes=(MODE_GUARANTEES[mode], f"controller from {source}, verified again"))
 
 
