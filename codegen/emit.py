@@ -37,6 +37,7 @@ import numpy as np
 from . import __version__
 from .designs import DEFAULT_SCHEMES, design_for
 from .errors import ConfigError
+from .templating import environment
 
 PRECISIONS = ("float", "double", "fixed16", "fixed32")
 TARGETS = ("host", "cortex-m4f", "cortex-m0")
@@ -56,31 +57,7 @@ SAMPLING_NOTE = ("Sampling: the sampled loop was verified (stability, H-infinity
                  "with the plant discretized exactly; inter-sample behaviour beyond that is not.")
 
 
-# ---- templates ---------------------------------------------------------------------------------
-
-def template_dir() -> Path:
-    """The templates folder: the installed package ``codegen.templates`` or the source tree's
-    ``templates/`` (an editable install made before the package mapping existed)."""
-    try:
-        mod = importlib.import_module("codegen.templates")
-        for p in getattr(mod, "__path__", []):
-            if (Path(p) / "upper.c.j2").is_file():
-                return Path(p)
-    except ModuleNotFoundError:
-        pass
-    src = Path(__file__).resolve().parent.parent / "templates"
-    if (src / "upper.c.j2").is_file():
-        return src
-    raise FileNotFoundError("templates not found: neither the package codegen.templates nor ./templates "
-                            "holds upper.c.j2 (reinstall with `pip install -e .`)")
-
-
-def environment():
-    import jinja2
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                              undefined=jinja2.StrictUndefined, trim_blocks=False,
-                              keep_trailing_newline=True, autoescape=False)
-
+# ---- rendering --------------------------------------------------------------------------------
 
 def c_literal(x: float, precision: str) -> str:
     """A C floating literal that round-trips: float ``%.9g`` of the float32 value with ``f``, double
@@ -209,8 +186,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
     if precision not in ("float", "double"):
         raise ConfigError("--precision", precision, "render_float handles float or double")
     ctx = float_context(dd, precision, target)
-    env = environment()
-    env.filters["lit"] = ctx["lit"]
+    env = environment("c")
     p = ctx["prefix"]
     files = {}
     for tpl, name in (("README.md.j2", "README.md"), ("types.h.j2", f"{p}_types.h"), ("upper.h.j2", f"{p}_upper.h"),
@@ -223,7 +199,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
 
 def build_files(prefix: str, sources: list[str], h: dict) -> dict[str, bytes]:
     """Makefile and CMakeLists.txt building the static library ``lib<prefix>.a``."""
-    env = environment()
+    env = environment("c")
     ctx = {"prefix": prefix, "sources": sorted(sources), "h": h}
     return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
             "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode()}

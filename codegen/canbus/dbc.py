@@ -31,24 +31,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 from ..errors import ConfigError
 from ..params import Params
 
 
-
-def template_dir() -> Path:
-    """``templates/can``: from the installed package ``codegen.templates`` or the source tree."""
-    import importlib
-    try:
-        mod = importlib.import_module("codegen.templates")
-        for p in getattr(mod, "__path__", []):
-            if (Path(p) / "can" / "susp_can.c.j2").is_file():
-                return Path(p) / "can"
-    except ModuleNotFoundError:
-        pass
-    return Path(__file__).resolve().parents[2] / "templates" / "can"
 
 MODES = {"ACTIVE": 0, "REGEN_ONLY": 1, "SAFE": 2}        # value 3 is invalid on the bus
 BITRATES = (500_000, 1_000_000)
@@ -231,10 +218,8 @@ def network(params: Params, *, cmd_timeout_cycles: int = 3, sensor_hold_cycles: 
 
 
 def _env():
-    import jinja2
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
-                              trim_blocks=True, lstrip_blocks=True)
+    from ..templating import environment
+    return environment("can")   # the package's one Jinja environment; names are "can/<file>.j2"
 
 
 def _fmt(x: float) -> str:
@@ -244,7 +229,7 @@ def _fmt(x: float) -> str:
 def _template_text(net: Network, harness: bool) -> str:
     msgs = net.harness if harness else net.messages
     nodes = ("SIM", "SUSP_ECU", "MOTOR_DRIVE") if harness else ("SENSOR", "SUSP_ECU", "MOTOR_DRIVE")
-    return _env().get_template("suspension.dbc.j2").render(
+    return _env().get_template("can/suspension.dbc.j2").render(
         net=net, messages=msgs, nodes=nodes, harness=harness, fmt=_fmt,
         cycle_ms=max(1, int(round(net.cycle_s * 1e3))), cycle_us=int(round(net.cycle_s * 1e6)))
 

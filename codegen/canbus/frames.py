@@ -109,7 +109,7 @@ def frame_sources(net: Network) -> dict[str, bytes]:
     """``susp_can.h`` and ``susp_can.c`` for ``net``."""
     env = _env()
     ctx = context(net)
-    return {name: env.get_template(f"{name}.j2").render(**ctx).encode()
+    return {name: env.get_template(f"can/{name}.j2").render(**ctx).encode()
             for name in ("susp_can.h", "susp_can.c")}
 
 

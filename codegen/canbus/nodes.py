@@ -55,7 +55,7 @@ def node_sources(net: Network, emission) -> dict[str, bytes]:
     ctx = context(net) | {"prefix": prefix, "PREFIX": prefix.upper(), "hil": HIL}
     files = dict(frame_sources(net))
     for name in NODE_TEMPLATES:
-        tmpl = "hil.h.j2" if name == "susp_hil.h" else f"{name}.j2"
+        tmpl = "can/hil.h.j2" if name == "susp_hil.h" else f"can/{name}.j2"
         files[name] = env.get_template(tmpl).render(**ctx).encode()
     for name, data in emission.files.items():
         if name.endswith((".c", ".h")) and "/" not in name:

@@ -1,10 +1,8 @@
-"""Fixed-point plan of the two-layer controller: range analysis, Q formats, bit-true integer model.
+"""Fixed-point plan: range analysis, Q formats, accumulator scaling and the checks of the
+quantized design (the NumericPlan of a fixed-point emission).
 
-Pipeline position: DiscreteDesign -> :func:`plan_fixed` (a :class:`FixedPlan`, the NumericPlan of a
-fixed-point emission) -> :func:`render_fixed` (C from ``templates/fixed``). The same plan drives
-:class:`FixedUpper` and :class:`FixedCurrentLoop`, bit-true Python models of exactly the emitted
-integer arithmetic, which also speak the simulator's controller protocol.
-
+Pipeline position: DiscreteDesign -> :func:`plan_fixed` (a :class:`FixedPlan`) -> the bit-true model
+(:mod:`codegen.fixedpoint.bittrue`) and the C (:mod:`codegen.fixedpoint.render`).
 Number representation: a signal ``s`` (SI unit) is the integer ``q = round(s * 2**frac)`` in a
 ``word``-bit two's-complement type (int16 for ``fixed16``, int32 for ``fixed32``); ``frac`` may exceed
 the word length (stroke in fixed32 has 33 fractional bits: Q-2.33). Sums of products are formed in
@@ -41,12 +39,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .errors import ConfigError, VerificationError
+from ..errors import ConfigError, VerificationError
 
 PRECISIONS = ("fixed16", "fixed32")
 TIGHTEN = ("none", "simulated")
@@ -97,7 +94,7 @@ class Ranges:
         :meth:`codegen.discretize.InputRanges.for_params`), voltage 2 x supply; ``over`` overrides."""
         r = getattr(dd, "ranges", None)
         if r is None:
-            from .discretize import InputRanges
+            from ..discretize import InputRanges
             r = InputRanges.for_params(dd.design.params)
         vals = {"stroke": float(r.stroke), "body_velocity": float(r.body_velocity),
                 "current": float(r.current), "voltage": 2.0 * float(dd.current_loop.u_max)}
@@ -537,8 +534,8 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
     performance output by :func:`codegen.discretize.dhinf_norm`. Current loop: the exact motor
     discretization (ad, bd) with the effective integer gains.
     """
-    from .discretize import dhinf_norm, discrete_closed_loop
-    from .plant import plant
+    from ..discretize import dhinf_norm, discrete_closed_loop
+    from ..plant import plant
     params = dd.design.params
     phi = params.motor.phi
     p = plant(params, dd.design.scheme)
@@ -582,8 +579,8 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 def _float_controllers(dd):
-    from .discretize import DiscreteStateSpace
-    from .simulate import DiscreteLower, DiscreteUpper
+    from ..discretize import DiscreteStateSpace
+    from ..simulate import DiscreteLower, DiscreteUpper
     params = dd.design.params
     dss = DiscreteStateSpace(np.asarray(dd.Ad), np.asarray(dd.Bd), np.asarray(dd.Cd),
                              np.asarray(dd.Dd), float(dd.ts_upper))
@@ -591,7 +588,7 @@ def _float_controllers(dd):
 
 
 def _roads(params, road_s: float):
-    from . import road
+    from .. import road
     return (road.bump(params), road.iso8608(params.road.iso_class, params.road.speed_kmh, road_s,
                                              params.road.seed))
 
@@ -599,7 +596,7 @@ def _roads(params, road_s: float):
 def simulated_peaks(dd, road_s: float = 10.0) -> dict:
     """Peaks of the upper states along the float closed loop on the bump and ``road_s`` s of the
     configured ISO road (the controller's inputs taken at the upper instants)."""
-    from .simulate import simulate
+    from ..simulate import simulate
     A, B, C, D = _upper_matrices(dd)
     params = dd.design.params
     peaks = np.zeros(A.shape[0])
@@ -614,289 +611,3 @@ def simulated_peaks(dd, road_s: float = 10.0) -> dict:
             peaks = np.maximum(peaks, np.abs(x))
     return {"x": peaks}
 
-
-DEVIATION_MARGIN = 3.0
-DEVIATION_FLOOR = 1e-3
-METRIC_KEYS = ("peak_body_acc", "rms_body_acc", "peak_stroke_ratio", "peak_tyre_load_ratio",
-               "peak_force_ratio", "avg_power_regen_w")
-
-
-def closed_loop_deviation(dd, plan: FixedPlan, road_s: float = 5.0) -> dict:
-    """Relative deviation of the closed-loop metrics, bit-true integer controllers vs float, on the
-    bump and ``road_s`` s of the configured ISO road (codegen.simulate / codegen.energy.metrics).
-
-    Returns {road: {metric: {"float", "fixed", "rel"}}, "max_rel": largest |rel|}.
-    """
-    from .energy import metrics
-    from .simulate import simulate
-    params = dd.design.params
-    out: dict = {}
-    worst = 0.0
-    for rd in _roads(params, road_s):
-        up, lo = _float_controllers(dd)
-        mf = metrics(simulate(params, rd, up, lo), params)
-        mq = metrics(simulate(params, rd, FixedUpper(plan), FixedCurrentLoop(plan)), params)
-        row = {}
-        for k in METRIC_KEYS:
-            a, b = float(mf[k]), float(mq[k])
-            rel = (b - a) / abs(a) if a != 0 else 0.0
-            worst = max(worst, abs(rel))
-            row[k] = {"float": a, "fixed": b, "rel": rel}
-        out[rd.name] = row
-    out["max_rel"] = worst
-    out["bound_rel"] = max(DEVIATION_MARGIN * worst, DEVIATION_FLOOR)
-    out["bound_kind"] = "empirical (measured on two road stretches, not a proof)"
-    out["note"] = (f"metrics of {plan.precision} (bit-true model) vs float along the bump and "
-                   f"{road_s:g} s of the ISO road; bound_rel = max({DEVIATION_MARGIN:g} x max_rel, "
-                   f"{DEVIATION_FLOOR:g}) is the deviation this word length is reported to stay "
-                   "within on other stretches of road (margin for what 5 s did not excite)")
-    return out
-
-
-# ---------------------------------------------------------------------------------------------
-# bit-true model (Python ints) of the emitted C
-# ---------------------------------------------------------------------------------------------
-
-def _rsr(v: int, s: int) -> int:
-    """Round-half-up right shift, as the C: (v + 2**(s-1)) >> s (Python >> is arithmetic)."""
-    return (v + (1 << (s - 1))) >> s if s > 0 else v
-
-
-def _fits(v: int, bits: int, what: str) -> int:
-    if not -(1 << (bits - 1)) <= v <= (1 << (bits - 1)) - 1:
-        raise OverflowError(f"{what} = {v} overflows int{bits}")
-    return v
-
-
-def _clamp(v: int, lo: int, hi: int) -> int:
-    return hi if v > hi else lo if v < lo else v
-
-
-def quantize(value: float, frac: int, bits: int) -> int:
-    """SI -> integer as the optional conversion file does: round half away from zero, saturate,
-    NaN -> 0."""
-    lo, hi = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
-    if value != value:
-        return 0
-    v = value * 2.0 ** frac
-    if v >= hi:
-        return hi
-    if v <= lo:
-        return lo
-    return int(v + 0.5) if v >= 0 else -int(-v + 0.5)
-
-
-class FixedUpper:
-    """Bit-true model of ``<prefix>_upper_step``; also the simulator's upper protocol in SI.
-
-    ``step_int(stroke_q, body_velocity_q) -> i_ref_q`` performs exactly the emitted integer
-    operations (and raises OverflowError if any intermediate left its C type: the proof the C
-    cannot overflow, checked on every sample); ``status``/``faults`` as in the C.
-    ``step(y) -> i_ref (A)`` converts like the SI file (a non-finite input: 0 A, NONFINITE).
-    """
-
-    def __init__(self, plan: FixedPlan):
-        self.plan = plan
-        self.ts = plan.ts_upper
-        nk = plan.nk
-        idx = {f"x{j}": j for j in range(nk)}
-        idx.update({"stroke": nk, "body_velocity": nk + 1})
-        comp = lambda r: (tuple((c, idx[s]) for c, s, _ in r.terms), r.shift)  # noqa: E731
-        self._out = comp(plan.upper_output_row)
-        self._rows = tuple(comp(r) for r in plan.upper_state_rows)
-        self._fy = (plan.signals["stroke"].frac, plan.signals["body_velocity"].frac)
-        self._fi = plan.signals["i_ref"].frac
-        self.reset()
-
-    def reset(self) -> None:
-        self.x = [0] * self.plan.nk
-        self.status = 0
-        self.faults = 0
-
-    def _acc(self, row, v) -> int:
-        terms, shift = row
-        acc = 0
-        for c, j in terms:
-            acc = _fits(acc + c * v[j], self.plan.acc, "accumulator")
-        return _fits(_rsr(acc, shift), self.plan.acc, "rounded accumulator")
-
-    def step_int(self, stroke: int, body_velocity: int) -> int:
-        p = self.plan
-        _fits(stroke, p.word, "stroke")
-        _fits(body_velocity, p.word, "body_velocity")
-        if not (-p.stroke_lim_q <= stroke <= p.stroke_lim_q
-                and -p.body_velocity_lim_q <= body_velocity <= p.body_velocity_lim_q):
-            self.status = STATUS_RANGE
-            self.faults |= self.status
-            return 0
-        status = 0
-        v = self.x + [stroke, body_velocity]
-        a = self._acc(self._out, v)
-        if a > p.i_max_q or a < -p.i_max_q:
-            a = _clamp(a, -p.i_max_q, p.i_max_q)
-            status |= STATUS_SATURATED
-        xn = []
-        for row in self._rows:
-            s = self._acc(row, v)
-            if s > p.wmax or s < p.wmin:
-                s = _clamp(s, p.wmin, p.wmax)
-                status |= STATUS_OVERFLOW
-            xn.append(s)
-        self.x = xn
-        self.status = status
-        self.faults |= status
-        return a
-
-    def step(self, y) -> float:
-        s, v = float(y[0]), float(y[1])
-        if not (math.isfinite(s) and math.isfinite(v)):
-            self.status = STATUS_NONFINITE
-            self.faults |= self.status
-            return 0.0
-        w = self.plan.word
-        return self.step_int(quantize(s, self._fy[0], w), quantize(v, self._fy[1], w)) * 2.0 ** -self._fi
-
-
-class FixedCurrentLoop:
-    """Bit-true model of ``<prefix>_current_step``; SI protocol ``step(i_ref, i_meas) -> U (V)``."""
-
-    def __init__(self, plan: FixedPlan):
-        self.plan = plan
-        self.ts = plan.ts_lower
-        self._fr = plan.signals["i_ref"].frac
-        self._fm = plan.signals["i_meas"].frac
-        self._fu = plan.signals["u"].frac
-        self.reset()
-
-    def reset(self) -> None:
-        self.sigma = 0
-        self.status = 0
-        self.faults = 0
-
-    def step_int(self, i_ref: int, i_meas: int) -> int:
-        p = self.plan
-        W, ACC = p.word, p.acc
-        _fits(i_ref, W, "i_ref")
-        _fits(i_meas, W, "i_meas")
-        if not -p.i_meas_lim_q <= i_meas <= p.i_meas_lim_q:
-            self.status = STATUS_RANGE
-            self.faults |= self.status
-            return 0
-        status = 0
-        i_ref = _clamp(i_ref, -p.i_max_q, p.i_max_q)   # defence in depth, as the float C
-        sn = self.sigma
-        if p.sigma_narrow_shift:
-            sn = _clamp(_rsr(sn, p.sigma_narrow_shift), p.wmin, p.wmax)
-        vals = {"i_meas": i_meas, "sigma_n": sn}
-        acc = 0
-        for c, s, _ in p.cl_u_row.terms:
-            acc = _fits(acc + c * vals[s], ACC, "accumulator")
-        uu = _fits(_rsr(acc, p.cl_u_row.shift), ACC, "U_unsat")
-        u = _clamp(uu, -p.u_max_q, p.u_max_q)
-        if u != uu:
-            status |= STATUS_SATURATED
-        e_acc = _fits(i_meas * p.e_meas_mul - i_ref * p.e_ref_mul, ACC, "current error")
-        e = _clamp(_rsr(e_acc, p.e_shift), p.wmin, p.wmax)
-        du = _clamp(_rsr(_fits(uu - u, ACC, "U_unsat - U"), p.du_shift), p.wmin, p.wmax)
-        vals = {"e": e, "du": du}
-        acc = 0
-        for c, s, _ in p.cl_sigma_row.terms:
-            acc = _fits(acc + c * vals[s], ACC, "accumulator")
-        inc = _rsr(acc, p.cl_sigma_row.shift)
-        self.sigma = _clamp(_fits(inc + self.sigma, ACC, "sigma + increment"), -p.sigma_max_q, p.sigma_max_q)
-        self.status = status
-        self.faults |= status
-        return u
-
-    def step(self, i_ref: float, i_meas: float) -> float:
-        if not (math.isfinite(i_ref) and math.isfinite(i_meas)):
-            self.status = STATUS_NONFINITE
-            self.faults |= self.status
-            return 0.0
-        w = self.plan.word
-        return self.step_int(quantize(float(i_ref), self._fr, w), quantize(float(i_meas), self._fm, w)) * 2.0 ** -self._fu
-
-
-class FixedTwoLayer:
-    """Bit-true model of ``<prefix>_ctrl_step``: the upper step every ``ratio`` current-loop samples
-    (its i_ref held in between), then the current step."""
-
-    def __init__(self, plan: FixedPlan):
-        self.upper, self.current = FixedUpper(plan), FixedCurrentLoop(plan)
-        self.ratio = plan.ratio
-        self.reset()
-
-    def reset(self) -> None:
-        self.upper.reset()
-        self.current.reset()
-        self.i_ref = 0
-        self.tick = 0
-
-    def step_int(self, stroke: int, body_velocity: int, i_meas: int) -> int:
-        if self.tick == 0:
-            self.i_ref = self.upper.step_int(stroke, body_velocity)
-        self.tick = self.tick + 1 if self.tick + 1 < self.ratio else 0
-        return self.current.step_int(self.i_ref, i_meas)
-
-
-# ---------------------------------------------------------------------------------------------
-# rendering
-# ---------------------------------------------------------------------------------------------
-
-def template_dir() -> Path:
-    """templates/fixed: installed package data (codegen/templates/fixed) or the source tree."""
-    here = Path(__file__).resolve().parent
-    for cand in (here / "templates" / "fixed", here.parent / "templates" / "fixed"):
-        if cand.is_dir():
-            return cand
-    raise FileNotFoundError("templates/fixed not found (package data missing)")
-
-
-def c_int(v: int, bits: int) -> str:
-    """An integer literal of the accumulator width (the most negative value has no literal)."""
-    m = "INT64_C" if bits == 64 else "INT32_C"
-    return f"({m}({v + 1}) - 1)" if v == -(1 << (bits - 1)) else f"{m}({v})"
-
-
-def prefix_for(precision: str, scheme: str) -> str:
-    """C symbol and file prefix of a fixed-point emission, e.g. ``regen_s1_fx16``.
-
-    The scheme is part of it (as in the float ``regen_s1``), so designs of several schemes and word
-    lengths link into one firmware without symbol clashes.
-    """
-    return f"regen_{scheme.lower()}_{'fx16' if precision == 'fixed16' else 'fx32'}"
-
-
-def render_fixed(discrete_design, precision: str, target: str = "host", *, plan: FixedPlan | None = None,
-                 deviation: bool = True, **plan_kw) -> dict[str, bytes]:
-    """Render the fixed-point C files.
-
-    Returns {filename: bytes}: ``<prefix>.h``/``.c`` (the integer core, no floating point),
-    ``<prefix>_si.h``/``.c`` (optional SI <-> integer conversions, double) and
-    ``<prefix>_plan.json`` (Q-format table, quantization checks and, with ``deviation``, the
-    closed-loop metric deviation from float: the reported bound of this word length). The C is
-    portable C99 and the same for every ``target`` (recorded in the header).
-    """
-    import json
-
-    import jinja2
-    plan = plan or plan_fixed(discrete_design, precision, **plan_kw)
-    if deviation and "closed_loop_vs_float" not in plan.checks:
-        plan.checks["closed_loop_vs_float"] = closed_loop_deviation(discrete_design, plan)
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
-                             keep_trailing_newline=True)
-    prefix = prefix_for(precision, discrete_design.design.scheme)
-    ctx = {"plan": plan, "prefix": prefix, "PREFIX": prefix.upper(), "W": plan.word, "ACC": plan.acc,
-           "wt": f"int{plan.word}_t", "at": f"int{plan.acc}_t", "c_int": c_int, "target": target,
-           "scale": lambda f: f"2^{-f}", "signals": plan.signals,
-           "STATUS": {"RANGE": STATUS_RANGE, "SATURATED": STATUS_SATURATED, "OVERFLOW": STATUS_OVERFLOW,
-                      "NONFINITE": STATUS_NONFINITE},
-           "scheme": discrete_design.design.scheme, "params_sha256": discrete_design.design.params.digest()}
-    files = {}
-    for tpl, name in (("fixed.h.j2", f"{prefix}.h"), ("fixed.c.j2", f"{prefix}.c"),
-                      ("fixed_si.h.j2", f"{prefix}_si.h"), ("fixed_si.c.j2", f"{prefix}_si.c")):
-        files[name] = env.get_template(tpl).render(**ctx).encode()
-    files[f"{prefix}_plan.json"] = (json.dumps(plan.as_dict(), indent=1, sort_keys=True,
-                                               allow_nan=False) + "\n").encode()
-    return files
