@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import UserError
-from . import OPT_FLAGS, WARN_FLAGS, data_text, linker_script, spec
+from .specs import OPT_FLAGS, WARN_FLAGS, data_text, linker_script, spec
 
 INSTALL_HINT = ("install the ARM cross toolchain and QEMU: apt-get install gcc-arm-none-eabi "
                 "libnewlib-arm-none-eabi qemu-system-arm (or run bash scripts/setup.sh)")
@@ -223,7 +223,7 @@ def target_report(target: str, files: dict) -> dict:
     an empty main that keeps every ``*_step`` function (so library helpers they call are present
     and their frames counted). Without the toolchain: {"measured": False, "reason": ...}.
     """
-    from . import controller_sources
+    from .specs import controller_sources
     s = spec(target)
     srcs = [c for c in controller_sources(files) if not (c.endswith("_si.c") and not s.has_fpu)]
     try:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import data_text
+from .specs import data_text
 
 
 def reference_sequence(dd, *, bump_s: float = 1.0, road_s: float = 1.0, seed: int = 0) -> dict:
