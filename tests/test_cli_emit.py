@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from codegen.cli import main
@@ -23,27 +24,43 @@ def _snapshot(d: Path) -> dict:
 
 
 def test_generated_is_up_to_date():
-    """generated/ equals what the code renders from the designs recorded in it (fails when
-    templates, discretization or emission change without regenerating: run `gen-controller`)."""
-    ems = default_emissions(recorded=ROOT / "generated")
-    assert all(em.discrete.design.solver["name"] == "recorded" for em in ems.values())
+    """generated/ equals what the code renders from the packaged designs (fails when templates,
+    discretization or emission change without regenerating: run `gen-controller`)."""
+    ems = default_emissions()
+    assert all("design_file" in em.discrete.design.solver for em in ems.values())
     diffs = diff_tree(ROOT / "generated", tree_files(ems))
     assert not diffs, f"generated/ is stale ({len(diffs)} differences, e.g. {diffs[:3]}): run gen-controller"
 
 
-def test_recorded_designs_match_a_fresh_synthesis():
-    """The synthesis side of staleness: a fresh LMI solution reaches each recorded gamma, and its
-    verified closed-loop norm (computed from the controller) agrees with the recorded one's."""
-    from codegen.emit import recorded_designs
+def test_packaged_designs_match_a_fresh_synthesis():
+    """The synthesis side of staleness: a fresh LMI solution reaches each packaged gamma, and its
+    verified closed-loop norm (computed from the controller) agrees with the packaged one's."""
+    from codegen.designs import packaged_designs
     from codegen.synthesis import synthesize_cached
     params = P.load(None)
-    rec = recorded_designs(ROOT / "generated", params)
+    rec = packaged_designs(params)
     assert sorted(rec) == ["S1", "S2", "S3"]
     for s, d in rec.items():
         fresh = synthesize_cached(params, s, "paper")
         assert abs(fresh.gamma - d.gamma) <= 1e-5 * d.gamma, (s, fresh.gamma, d.gamma)
         hf, hr = fresh.verification.hinf_norm, d.verification.hinf_norm
         assert abs(hf - hr) <= 1e-4 * hr and hr <= d.gamma * (1 + params.design.hinf_tolerance), (s, hf, hr)
+
+
+def test_generated_is_never_read(tmp_path, monkeypatch):
+    """generated/ is output only: a corrupted (or missing) folder changes nothing that later
+    commands render; `generate` writes the packaged designs' rendering over it."""
+    gen = tmp_path / "generated"
+    shutil.copytree(ROOT / "generated", gen)
+    m = gen / "S1" / "manifest.json"
+    doc = json.loads(m.read_text())
+    doc["controller"]["A"][0][0] *= 2.0                 # a design that would no longer verify
+    m.write_text(json.dumps(doc))
+    monkeypatch.chdir(tmp_path)
+    assert main(["emit", "--scheme", "S1", "--out", str(tmp_path / "e")]) == 0
+    assert _snapshot(tmp_path / "e") == _snapshot(ROOT / "generated" / "S1")
+    assert main([]) == 0
+    assert _snapshot(gen) == _snapshot(ROOT / "generated")
 
 
 @pytest.mark.parametrize("scheme,precision", [("S3", "float"), ("S2", "fixed16")])
@@ -97,17 +114,28 @@ def test_check_command(tmp_path, monkeypatch, capsys):
 
 def test_no_argument_writes_the_default_designs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main([]) == 0                           # empty folder: a fresh synthesis
-    assert "synthesized" in capsys.readouterr().out
+    assert main([]) == 0                           # empty folder: the packaged designs
+    assert capsys.readouterr().out.count("packaged design") == 3
     assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == ["S1", "S2", "S3"]
     m = json.loads((tmp_path / "generated" / "S3" / "manifest.json").read_text())
     assert (m["scheme"], m["mode"], m["precision"]) == ("S3", "paper", "float")
-    # what was written is a fixed point: its recorded designs re-render it byte for byte
-    first = _snapshot(tmp_path / "generated")
-    assert main([]) == 0
-    assert "recorded design" in capsys.readouterr().out
-    assert _snapshot(tmp_path / "generated") == first
+    assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
     assert main(["check"]) == 0
+
+
+def test_resynthesize_writes_a_fresh_synthesis_and_changes_nothing_later(tmp_path, monkeypatch, capsys):
+    """`--resynthesize` renders this machine's own LMI solution (same gamma as the packaged one);
+    later commands still render the packaged designs (output never becomes input)."""
+    from codegen.synthesis import synthesize_cached
+    monkeypatch.chdir(tmp_path)
+    assert main(["generate", "--resynthesize", "--out", "fresh"]) == 0
+    assert capsys.readouterr().out.count("synthesized") == 3
+    for s in ("S1", "S2", "S3"):
+        m = json.loads((tmp_path / "fresh" / s / "manifest.json").read_text())
+        d = synthesize_cached(P.load(None), s, "paper")
+        np.testing.assert_allclose(np.array(m["controller"]["A"]), d.controller.A, rtol=1e-9, atol=1e-9)
+    assert main(["generate"]) == 0
+    assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
 
 
 def test_regenerating_the_committed_folder_is_byte_identical(tmp_path, monkeypatch):
@@ -115,6 +143,18 @@ def test_regenerating_the_committed_folder_is_byte_identical(tmp_path, monkeypat
     monkeypatch.chdir(tmp_path)
     assert main([]) == 0
     assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")
+
+
+def test_check_dir_missing_is_a_dir_error(tmp_path, capsys):
+    """Defect 11: `check --dir` on a folder that does not exist is a --dir error (exit 2, one
+    line), not "stale"; a file is refused the same way."""
+    for bad in (tmp_path / "nonexistent", tmp_path / "file"):
+        if bad.name == "file":
+            bad.write_text("x")
+        capsys.readouterr()
+        assert main(["check", "--dir", str(bad)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--dir" in err and str(bad) in err and "stale" not in err, err
 
 
 def test_console_script_runs(tmp_path):

@@ -5,19 +5,16 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
-import shutil
-import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from codegen import params as P
-from codegen.emit import PRECISIONS, build, c_literal, function_signatures, template_dir
+from codegen.emit import PRECISIONS, build, c_literal, function_signatures
 from codegen.errors import ConfigError, UserError
+from codegen.templating import template_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -133,47 +130,12 @@ def test_cortex_m_target_delegation():
     assert em.manifest["target"] == "cortex-m4f"
 
 
-def test_templates_found_and_shipped_in_the_wheel(tmp_path):
+def test_templates_found():
+    """The one template folder (codegen.templating) holds every family: float C, fixed, CAN.
+    (The wheel's content and an installed wheel's output: tests/test_wheel.py.)"""
     assert (template_dir() / "upper.c.j2").is_file()
-    src = tmp_path / "src"
-    src.mkdir()
-    for name in ("pyproject.toml", "README.md"):
-        shutil.copy(ROOT / name, src / name)
-    shutil.copytree(ROOT / "codegen", src / "codegen", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(ROOT / "templates", src / "templates", ignore=shutil.ignore_patterns("__pycache__"))
-    out = tmp_path / "wheel"
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
-                           "-w", str(out), str(src)], capture_output=True, text=True)
-    assert proc.returncode == 0, ("pip wheel failed (needs the 'wheel' package: pip install -e .[test]): "
-                                  + proc.stderr[-2000:])
-    whl = next(out.glob("*.whl"))
-    names = set(zipfile.ZipFile(whl).namelist())
-    for tpl in (ROOT / "templates").rglob("*.j2"):
-        rel = tpl.relative_to(ROOT / "templates").as_posix()
-        assert f"codegen/templates/{rel}" in names, rel
-    # every package of the source tree is in the wheel (a new one must be listed in pyproject.toml)
-    for init in (ROOT / "codegen").rglob("__init__.py"):
-        rel = init.relative_to(ROOT).as_posix()
-        assert rel in names, f"{rel} missing from the wheel: add the package to [tool.setuptools] packages"
-    # a non-editable install of that wheel renders the same files (templates loaded from the package)
-    site = tmp_path / "site"
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site),
-                           str(whl)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    code = ("import codegen, codegen.emit, json, hashlib; from codegen import params as P; "
-            "em = codegen.emit.build(P.load(None), 'S1'); "
-            "print(json.dumps([codegen.__file__, str(codegen.emit.template_dir()), "
-            "{k: hashlib.sha256(v).hexdigest() for k, v in em.files.items()}]))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                          env={**os.environ, "PYTHONPATH": str(site)})
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    mod_file, tdir, digests = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert mod_file.startswith(str(site)) and tdir.startswith(str(site))
-    # without the repository's generated/ records the wheel synthesizes afresh: compare with the
-    # source tree's fresh path (the records equal it only on the machine that wrote them)
-    from codegen.emit import recordable_design
-    fresh = build(P.load(None), "S1", design=recordable_design(P.load(None), "S1"))
-    assert digests == {k: hashlib.sha256(v).hexdigest() for k, v in fresh.files.items()}
+    assert (template_dir() / "fixed" / "fixed.c.j2").is_file()
+    assert (template_dir() / "can" / "suspension.dbc.j2").is_file()
 
 
 def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():
