@@ -217,8 +217,13 @@ def read_document(path: str | Path, field_name: str = "--design") -> dict:
     errors = sorted(validator.iter_errors(doc), key=lambda e: (len(e.absolute_path), list(map(str, e.absolute_path))))
     if errors:
         err = jsonschema.exceptions.best_match(errors)
+        where = list(err.absolute_path)
+        if err.validator == "required" and isinstance(err.instance, dict):   # name the missing key
+            where += [k for k in err.validator_value if k not in err.instance][:1]
+        elif err.validator == "additionalProperties" and isinstance(err.instance, dict):
+            where += sorted(k for k in err.instance if k not in err.schema.get("properties", {}))[:1]
         msg = err.message if len(err.message) <= 160 else err.message[:157] + "..."
-        raise DesignFileError(path, _field_path(err.absolute_path), f"{msg} (see design.schema.json)")
+        raise DesignFileError(path, _field_path(where), f"{msg} (see design.schema.json)")
     k = doc["controller"]
     nk = len(k["A"])
     for name, rows, cols in (("A", nk, nk), ("B", nk, 2), ("C", 1, nk), ("D", 1, 2)):

@@ -1,8 +1,10 @@
 """Emission: render the C of a :class:`~codegen.discretize.DiscreteDesign` with the Jinja2 templates
-of ``templates/`` (the package ``codegen.templates``), add the build files and ``manifest.json``, and
-write the folder atomically.
+of ``templates/`` (the package ``codegen.templates``, through :mod:`codegen.templating`), add the
+build files and ``manifest.json``, and write the folder atomically.
 
-Entry point :func:`build` (Params + scheme + options -> :class:`Emission`). The same inputs give
+Entry points: :func:`build` (Params + scheme + options -> :class:`Emission`; the continuous design
+is :func:`codegen.designs.design_for`'s unless one is given) and :func:`emission` (a DiscreteDesign
+-> :class:`Emission`). The same inputs give
 byte-identical files: no timestamps, coefficients printed with a fixed format from matrices that
 were rounded to :data:`codegen.realize.SIGNIFICANT_DIGITS` digits, JSON with sorted keys, and the
 inputs identified by ``params.digest()``.
@@ -386,10 +388,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
     dd = discretize(design, realization=realization,
                     upper_field="--rate-upper" if rate_upper is not None else "sampling.rate_upper",
                     lower_field="--rate-lower" if rate_lower is not None else "sampling.rate_lower")
-    r = InputRanges.for_params(params)
-    ranges = InputRanges(stroke=_round(r.stroke), body_velocity=_round(r.body_velocity),
-                         current=_round(r.current))
-    return replace(dd, current_loop=_round_current_loop(dd.current_loop), ranges=ranges)
+    return _as_emitted(replace(dd, ranges=InputRanges.for_params(params)))
 
 
 def build(params, scheme: str, *, mode: str | None = None, method: str | None = None,
@@ -420,13 +419,46 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
     ConfigError : a bad option (one line naming it); VerificationError : a sampled design that is
         unstable or degraded beyond ``sampling.max_norm_degradation``; InfeasibleDesign.
     """
+    _check_output_kind(precision, target)
+    dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
+                         rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
+                         realization=realization, design_envelope=design_envelope, design=design)
+    return emission(dd, precision, target)
+
+
+def _check_output_kind(precision: str, target: str) -> None:
     if precision not in PRECISIONS:
         raise ConfigError("--precision", precision, "allowed one of " + ", ".join(PRECISIONS))
     if target not in TARGETS:
         raise ConfigError("--target", target, "allowed one of " + ", ".join(TARGETS))
-    dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
-                         rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
-                         realization=realization, design_envelope=design_envelope, design=design)
+
+
+def _as_emitted(dd):
+    """The DiscreteDesign with the current-loop constants and input ranges as the C records them
+    (10 significant digits; idempotent)."""
+    r = dd.ranges
+    ranges = type(r)(stroke=_round(r.stroke), body_velocity=_round(r.body_velocity), current=_round(r.current))
+    return replace(dd, current_loop=_round_current_loop(dd.current_loop), ranges=ranges)
+
+
+def emission(dd, precision: str = "float", target: str = "host") -> Emission:
+    """Render a verified :class:`~codegen.discretize.DiscreteDesign` (e.g. of
+    :func:`codegen.discretize.discretize`) into an :class:`Emission`.
+
+    Parameters
+    ----------
+    dd : the sampled, realized and verified design; its ``design.params`` give the rates, limits and
+        sensor ranges. The current-loop constants and ranges are rendered to 10 significant digits.
+    precision : "float", "double", "fixed16" or "fixed32".
+    target : "host", "cortex-m4f" or "cortex-m0".
+
+    Returns
+    -------
+    Emission with ``files`` (relative path -> bytes) including ``manifest.json``.
+    """
+    _check_output_kind(precision, target)
+    dd = _as_emitted(dd)
+    scheme = dd.design.scheme
     extra: dict = {}
     if precision in ("float", "double"):
         files = render_float(dd, precision, target)
