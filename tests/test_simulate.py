@@ -219,3 +219,24 @@ def test_progress_bar_only_on_a_terminal(default_params):
     simulate(p, R.iso8608("C", 30, 3.0, 0), up, lo, progress=progress_bar("S1", tty))
     text = tty.getvalue()
     assert "100.0 %" in text and text.endswith("\n")
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+def test_kernel_source_is_packaged_and_warning_free_under_the_strict_flags(tmp_path, cc):
+    """The simulation kernel is a packaged .c file (not a string in Python) and compiles with the
+    project's strict flags (codegen/cflags.py) without a diagnostic under gcc and clang."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from codegen.cflags import STRICT
+    from codegen.simulate import kernel_source
+    exe = shutil.which(cc)
+    assert exe, f"{cc} not found: install it (scripts/setup.sh installs gcc and clang)"
+    path = Path(__file__).resolve().parent.parent / "codegen" / "kernels" / "sim_kernel.c"
+    assert kernel_source() == path.read_text() and "int sim_run(" in kernel_source()
+    proc = subprocess.run([exe, *STRICT, "-O2", "-fPIC", "-shared", "-o", str(tmp_path / "k.so"), str(path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert "-Werror" in STRICT and "-Wconversion" in STRICT
+    assert kernel_available()
