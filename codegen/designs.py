@@ -337,3 +337,24 @@ def design_for(params, scheme: str, mode: str | None = None, design_envelope: bo
         if doc["synthesis_inputs_sha256"] == synthesis_digest(params):
             return design_from_document(doc, params, packaged_design_path(scheme))
     return synthesize_cached(params, scheme, mode_, design_envelope)
+
+
+def restamp(path: str | Path, params) -> Path:
+    """Maintainer tool: keep the controller and gamma of the design file ``path`` but stamp it for
+    ``params`` (synthesis inputs, digest, verification summary), after verifying it again for them.
+
+    For a change of the parameter set that does not move the synthesis (e.g. a new parameter field
+    with a default); the packaged designs then keep rendering ``generated/`` byte for byte. Run
+    ``python -c "from codegen import designs, params; [designs.restamp(designs.packaged_design_path(s),
+    params.load(None)) for s in designs.DEFAULT_SCHEMES]"`` and review the diff.
+    """
+    from dataclasses import replace
+
+    from .synthesis import Envelope, StateSpace, from_controller
+    doc = read_document(path, "path")
+    env = doc.get("envelope")
+    ctrl = StateSpace(*(np.array(doc["controller"][n], float) for n in "ABCD"))
+    d = from_controller(params, doc["scheme"], doc["mode"], ctrl, float(doc["gamma"]), str(path),
+                        solver=doc.get("solver"), rho=float(doc["rho_m2_s"]) if doc.get("design_envelope") else None,
+                        envelope=Envelope(**env) if env else None)
+    return save_design(replace(d, notes=tuple(doc.get("notes", ()))), path, "path")

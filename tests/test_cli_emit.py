@@ -65,7 +65,7 @@ def test_generated_is_never_read(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("scheme,precision", [("S3", "float"), ("S2", "fixed16")])
 def test_emit_is_byte_identical_with_another_blas_kernel(tmp_path, scheme, precision):
-    """`emit` on the built-in inputs renders the recorded design: the same bytes whatever CPU
+    """`emit` on the built-in inputs renders the packaged design: the same bytes whatever CPU
     kernel OpenBLAS picks (S3's fresh optimum moves by 20-40 % between kernels; fixed16 S2 came
     out unstable with another kernel's controller)."""
     import os

@@ -214,3 +214,18 @@ def test_design_for_uses_the_packaged_design_only_for_the_builtin_inputs():
     assert "design_file" not in D.design_for(P.override(prm, "vehicle", ms=330.0), "S1").solver
     with pytest.raises(ConfigError):
         D.packaged_designs(P.override(prm, "vehicle", ms=330.0))
+
+
+def test_restamp_keeps_controller_and_is_a_fixed_point_on_the_packaged_designs(tmp_path):
+    import shutil
+    for s in D.DEFAULT_SCHEMES:
+        f = tmp_path / f"{s}.json"
+        shutil.copy(D.packaged_design_path(s), f)
+        D.restamp(f, P.load(None))
+        assert f.read_bytes() == D.packaged_design_path(s).read_bytes()
+    # for other synthesis inputs the stamp changes, the controller stays (and must still verify)
+    other = P.override(P.load(None), "design", hinf_tolerance=0.002)
+    D.restamp(tmp_path / "S1.json", other)
+    doc = json.loads((tmp_path / "S1.json").read_text())
+    assert doc["synthesis_inputs_sha256"] == D.synthesis_digest(other) != D.synthesis_digest(P.load(None))
+    assert doc["controller"] == json.loads(D.packaged_design_path("S1").read_text())["controller"]
