@@ -229,3 +229,16 @@ def test_restamp_keeps_controller_and_is_a_fixed_point_on_the_packaged_designs(t
     doc = json.loads((tmp_path / "S1.json").read_text())
     assert doc["synthesis_inputs_sha256"] == D.synthesis_digest(other) != D.synthesis_digest(P.load(None))
     assert doc["controller"] == json.loads(D.packaged_design_path("S1").read_text())["controller"]
+
+
+def test_can_demo_checks_its_design_file_before_any_bus(tmp_path, capsys):
+    def edit(doc):
+        doc["controller"]["D"][0][0] *= 40.0
+        del doc["verification"]
+    path = _edited(tmp_path, edit)
+    out = tmp_path / "demo"
+    err = _refused(capsys, ["can-demo", "--scheme", "S1", "--design", str(path), "--out", str(out)])
+    assert str(path) in err and "does not verify" in err and not out.exists()
+    err = _refused(capsys, ["can-demo", "--scheme", "S2", "--design", str(D.packaged_design_path("S1")),
+                            "--out", str(out)])
+    assert "--scheme" in err and "S1" in err and not out.exists()

@@ -45,14 +45,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--road", args.road, "allowed bump or iso8608")
     out = check_output_dir(args.out, "--out", "summary.json")  # before the scenario runs
     prm = P.load(args.config)
-    if vcan.backend() is None:
-        raise UserError(vcan.unavailable_reason())
-    road = R.from_params(prm, args.road, duration=args.duration)
-    emission = None
+    emission = None  # --design: render it before any bus is set up (a bad file fails first)
     if args.design is not None:
         from ..designs import load_design
         from ..emit import build
         emission = build(prm, args.scheme, design=load_design(args.design, prm))
+    if vcan.backend() is None:
+        raise UserError(vcan.unavailable_reason())
+    road = R.from_params(prm, args.road, duration=args.duration)
     with tempfile.TemporaryDirectory(prefix="can-demo-") as td:
         bench = S.prepare(prm, args.scheme, road, td, emission=emission)
         sc = S.Scenario("demo", realtime=args.realtime, regen=args.regen, candump=True)
