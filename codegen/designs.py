@@ -44,6 +44,7 @@ SYNTHESIS_SECTIONS = ("vehicle", "motor", "limits", "bump", "design")
 do not enter it (the current loop is designed again for the caller's parameters)."""
 SUMMARY_RTOL = 1e-6
 MAX_FILE_BYTES = 4 << 20
+UNSAVED_SOLVER_KEYS = ("solve_time_s", "design_file")
 CONTROLLER_UNITS = "SI: y = [stroke m, body velocity m/s] in, force N out"
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "DesignFileError", "synthesis_inputs", "synthesis_digest",
@@ -65,8 +66,11 @@ class DesignFileError(ConfigError):
 # ---- synthesis inputs ---------------------------------------------------------------------------
 
 def synthesis_inputs(params) -> dict:
-    """{section: fields} of the parameter sections the synthesis reads (:data:`SYNTHESIS_SECTIONS`)."""
-    return {name: asdict(getattr(params, name)) for name in SYNTHESIS_SECTIONS}
+    """{section: fields} of the parameter sections the synthesis reads (:data:`SYNTHESIS_SECTIONS`),
+    without ``design.mode`` (only the default choice of mode; the file records its own ``mode``)."""
+    out = {name: asdict(getattr(params, name)) for name in SYNTHESIS_SECTIONS}
+    out["design"].pop("mode", None)
+    return out
 
 
 def _digest(inputs: dict) -> str:
@@ -123,7 +127,8 @@ def to_document(design) -> dict:
         "envelope": None if design.envelope is None else {
             "rho_max": _r(design.envelope.rho_max), "bump_height_max_m": _r(design.envelope.bump_height_max_m),
             "best_peak": _r(design.envelope.best_peak), "t_star": _r(design.envelope.t_star)},
-        "solver": _jsonable(design.solver),
+        # run-dependent entries left out: the same design gives the same file
+        "solver": _jsonable({k: v for k, v in design.solver.items() if k not in UNSAVED_SOLVER_KEYS}),
         "notes": [str(n) for n in design.notes],
     }
     return doc

@@ -53,6 +53,7 @@ def test_packaged_designs_are_the_recorded_controllers(scheme):
     assert doc["gamma"] == man["gamma"] and (doc["scheme"], doc["mode"]) == (scheme, "paper")
     prm = P.load(None)
     sections = {k: asdict(getattr(prm, k)) for k in ("vehicle", "motor", "limits", "bump", "design")}
+    del sections["design"]["mode"]               # the default mode is not an input of a given mode's LMIs
     blob = json.dumps(sections, sort_keys=True, separators=(",", ":"))
     assert doc["synthesis_inputs_sha256"] == hashlib.sha256(blob.encode()).hexdigest()
     assert doc["rho_m2_s"] == pytest.approx(prm.rho, rel=1e-12)
@@ -210,6 +211,8 @@ def test_design_for_uses_the_packaged_design_only_for_the_builtin_inputs():
     assert d.solver["design_file"].endswith("S1.json")
     # sampling does not enter the synthesis: still the packaged design
     assert "design_file" in D.design_for(P.override(prm, "sampling", rate_upper=500.0), "S1").solver
+    # the configured default mode is no synthesis input: `--mode paper` with mode = "hinf" configured
+    assert "design_file" in D.design_for(P.override(prm, "design", mode="hinf"), "S1", "paper").solver
     # other synthesis inputs: a fresh synthesis
     assert "design_file" not in D.design_for(P.override(prm, "vehicle", ms=330.0), "S1").solver
     with pytest.raises(ConfigError):
