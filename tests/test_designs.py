@@ -176,6 +176,9 @@ def test_synth_save_then_emit_and_simulate_with_the_file(tmp_path, capsys):
     f = tmp_path / "s1-hinf.json"
     assert main(["synth", "--scheme", "S1", "--mode", "hinf", "--save", str(f)]) == 0
     assert D.read_document(f)["mode"] == "hinf"
+    g = tmp_path / "again.json"                  # same design, same file (no timings, no paths)
+    assert main(["synth", "--scheme", "S1", "--mode", "hinf", "--save", str(g)]) == 0
+    assert g.read_bytes() == f.read_bytes()
     a, b = tmp_path / "a", tmp_path / "b"
     assert main(["emit", "--design", str(f), "--out", str(a)]) == 0
     assert main(["emit", "--scheme", "S1", "--mode", "hinf", "--out", str(b)]) == 0
