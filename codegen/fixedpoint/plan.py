@@ -3,6 +3,7 @@ quantized design (the NumericPlan of a fixed-point emission).
 
 Pipeline position: DiscreteDesign -> :func:`plan_fixed` (a :class:`FixedPlan`) -> the bit-true model
 (:mod:`codegen.fixedpoint.bittrue`) and the C (:mod:`codegen.fixedpoint.render`).
+
 Number representation: a signal ``s`` (SI unit) is the integer ``q = round(s * 2**frac)`` in a
 ``word``-bit two's-complement type (int16 for ``fixed16``, int32 for ``fixed32``); ``frac`` may exceed
 the word length (stroke in fixed32 has 33 fractional bits: Q-2.33). Sums of products are formed in
@@ -575,7 +576,7 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# simulated ranges and closed-loop deviation (codegen.simulate, the project's simulator)
+# simulated ranges (codegen.simulate, the project's simulator)
 # ---------------------------------------------------------------------------------------------
 
 def _float_controllers(dd):
