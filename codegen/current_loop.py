@@ -11,7 +11,7 @@ poles at exp(s_i Ts) of the continuous ones.
 
 Anti-windup: back-calculation. When U is saturated, the integral state is driven by
 (U_unsat - U_sat) / (k2 Tt) in addition to the error, with Tt = 1 / (tracking_gain wn). Why: with a
-48 V supply, L = 0.3 H and a back-EMF of up to phi v (NOTES 9), saturation is routine, not an
+48 V supply, L = 0.3 H and a back-EMF of up to phi v (docs/design-notes.md#supply-saturation), saturation is routine, not an
 exception; back-calculation keeps the integrator at the value that makes the unsaturated command
 equal the limit, so the loop leaves saturation without the overshoot of a wound-up integrator and,
 unlike conditional clamping, it also unwinds when the back-EMF (not the integrator) caused the

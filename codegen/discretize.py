@@ -33,7 +33,7 @@ On the default designs (paper mode, closed-loop poles kept inside |s| < 2 pi 200
 pole region) both Tustin and ZOH at 1 kHz pass: max |z| 0.9961 / 0.9963 / 0.9980 (S1 / S2 / S3, Tustin)
 and a norm change below 0.2 %; ZOH with one sample of delay at the lowest allowed rate (twice the
 fastest pole) degrades the norm by up to ~3 %. Without the pole region the recovered controllers
-have poles far beyond 1 kHz (NOTES 8), which the rate rule refuses. A continuous-stable loop that
+have poles far beyond 1 kHz (docs/design-notes.md#controller-poles-sampling), which the rate rule refuses. A continuous-stable loop that
 sampling destabilises (tested with a stiff skyhook law) is refused with exit 2.
 """
 

@@ -1,6 +1,6 @@
 """Power bookkeeping and run metrics of a two-layer simulation.
 
-Sign conventions (paper eq. 1, 4; NOTES 3). The actuator force u = phi I acts +u on the sprung and -u
+Sign conventions (paper eq. 1, 4; docs/design-notes.md#recovered-power-sign). The actuator force u = phi I acts +u on the sprung and -u
 on the unsprung mass; v = dxs - dxu is the suspension velocity; L dI/dt = U - R I - phi v. Multiplying
 the electrical equation by I gives the exact power balance
 
@@ -13,7 +13,7 @@ Powers reported (all W, averaged over the run):
 - ``avg_power_copper_w``   = mean(R I^2);
 - ``avg_power_terminal_w`` = mean(-U I), electrical power delivered at the motor terminals;
 - ``avg_power_regen_w``    = mean(-u v - u^2 R / phi^2), the recovered power with the physical sign
-  (NOTES 3); it equals the terminal power plus the magnetic-energy change over the run;
+  (docs/design-notes.md#recovered-power-sign); it equals the terminal power plus the magnetic-energy change over the run;
 - ``avg_power_eq25_w``     = mean(u v - u^2 R / phi^2), the paper's eq. (25) as printed (sign of the
   mechanical term flipped): a controller that *consumes* power shows up as a generator under it.
 

@@ -11,7 +11,7 @@ Choice (documented in the manifest of every emission):
       others. This is what makes the float error bound of :func:`roundoff_bound` computable and
       tight, whatever the horizon;
     * A has 2 non-zeros per state instead of nk: the C step does fewer multiply-accumulates;
-    * a pole close to |z| = 1 (NOTES 8: the recovered controllers have lightly damped poles near
+    * a pole close to |z| = 1 (docs/design-notes.md#controller-poles-sampling: the recovered controllers have lightly damped poles near
       1 250 rad/s) is represented by (sigma, omega) directly, whose float rounding moves |z| by at
       most one ulp, whereas the coefficients of a direct/companion form place it ill-conditionedly.
 

@@ -194,7 +194,7 @@ def fig_road_psd(road: R.Road, params: Params) -> bytes:
     ax.loglog(nn, R.iso_psd(nn, cls), color="crimson", lw=2, label=f"ISO 8608 class {cls}: "
               f"$G_d(n_0)$ = {R.iso_gd0(cls) * 1e6:g}e-6 m$^3$")
     ax.loglog(nn, R.iso_psd(nn, cls) / 100, color="crimson", lw=1, ls="--",
-              label="with the paper's printed $G_0$ = 2.56e-6 m$^3$ (NOTES 2)")
+              label="with the paper's printed $G_0$ = 2.56e-6 m$^3$ (docs/design-notes.md#road-roughness)")
     ax.set_xlabel("spatial frequency n (cycles/m)")
     ax.set_ylabel("displacement PSD $G_d(n)$ (m$^3$)")
     ax.set_title(f"Road displacement PSD: {road.duration:g} s at {road.info.get('speed_kmh'):g} km/h")
@@ -206,7 +206,7 @@ def fig_powers(runs: list[Run]) -> bytes:
     plt = _plt()
     labels = [r.label for r in runs]
     x = np.arange(len(labels))
-    keys = [("avg_power_regen_w", "recovered, physical sign (NOTES 3)"),
+    keys = [("avg_power_regen_w", "recovered, physical sign (docs/design-notes.md#recovered-power-sign)"),
             ("avg_power_eq25_w", "eq. (25) as printed"),
             ("avg_power_copper_w", "copper loss")]
     fig, ax = plt.subplots(figsize=(11, 5.5))
@@ -301,16 +301,16 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
                  f"{'satisfied' if mb['constraints_ok'] else 'violated'} | "
                  f"{mb['peak_stroke_ratio']:.3f} / {mb['peak_tyre_load_ratio']:.3f} / {mb['peak_force_ratio']:.3f} |")
     L += ["", "Why the numbers differ:", "",
-          "- **Mode.** S1-S3 here are `paper` mode (NOTES 5): gamma^2 on the w block of the bounded-real LMI "
+          "- **Mode.** S1-S3 here are `paper` mode (docs/design-notes.md#gamma-placement): gamma^2 on the w block of the bounded-real LMI "
           "and the lumped peak LMI with corner I. The LMIs exactly as printed are infeasible for the paper's "
           "parameters, so the printed problem cannot have produced the paper's controllers; paper mode "
           "reproduces the behaviour but is a heuristic that guarantees nothing for the bump. Our controllers "
           "are therefore not the paper's, and the power figures cannot be expected to match digit for digit.",
-          "- **Road roughness G0 (NOTES 2).** The paper prints G0 = 2.56e-6 m^3; ISO 8608 class C is "
+          "- **Road roughness G0 (docs/design-notes.md#road-roughness).** The paper prints G0 = 2.56e-6 m^3; ISO 8608 class C is "
           "256e-6 m^3, which we use. With the printed value every power would be 100 times smaller (the "
           "loop is linear up to saturation: power scales with G0). The road's PSD against ISO 8608 is in "
           "`road_psd.png`.",
-          "- **Sign of eq. (25) (NOTES 3).** With +u on the sprung mass and v = dxs - dxu, u v is the power the "
+          "- **Sign of eq. (25) (docs/design-notes.md#recovered-power-sign).** With +u on the sprung mass and v = dxs - dxu, u v is the power the "
           "actuator delivers to the car; the recovered power is -u v - u^2 R / phi^2. Eq. (25) as printed, "
           "u v - u^2 R / phi^2, turns a consuming controller into an apparent generator and vice versa. Both "
           "columns are shown; the terminal power -U I (which also contains the magnetic-energy change) "
@@ -320,8 +320,8 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
           "printed, they describe consumption, not recovery.",
           "- **Real lower loop and sampling.** The paper idealises the current loop; here it runs at "
           f"{params.sampling.rate_lower:g} Hz with the {params.motor.supply_voltage:g} V supply limit "
-          "(NOTES 9: back-EMF and L make saturation routine; see `voltage_saturation_fraction`) and the "
-          f"upper controller is sampled at {params.sampling.rate_upper:g} Hz (NOTES 8). On the random road "
+          "(docs/design-notes.md#supply-saturation: back-EMF and L make saturation routine; see `voltage_saturation_fraction`) and the "
+          f"upper controller is sampled at {params.sampling.rate_upper:g} Hz (docs/design-notes.md#controller-poles-sampling). On the random road "
           "the supply limit is active for "
           + ", ".join(f"{lab} {100 * rb[lab]['voltage_saturation_fraction']:.0f} %"
                       for lab in ("S1", "S2", "S3", "S1 rigorous") if lab in rb)
@@ -329,7 +329,7 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
           "`rms_current_error_a`), so the linear H-infinity and peak guarantees, and the powers, describe "
           "the saturated loop only approximately; the powers above are those of the saturated loop as "
           "simulated.",
-          "- **Rigorous designs** guarantee |z4| <= 1 only for road energies up to rho_max (NOTES 4); at the "
+          "- **Rigorous designs** guarantee |z4| <= 1 only for road energies up to rho_max (docs/design-notes.md#energy-to-peak-guarantee); at the "
           "paper's bump energy the rigorous problem is infeasible. They are designed at "
           f"{params.design.envelope_margin:g} x rho_max and are checked below on the largest bump they guarantee.",
           ""]
@@ -361,7 +361,7 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
                 gam = f"gamma = {d.gamma:.4g}, " if d is not None else ""
                 claims.append(
                     f"  Why: paper mode bounds only the generalized-H2 norm of w -> z4 by gamma "
-                    f"({gam}NOTES 5), which says nothing about this bump, so whether a paper-mode design "
+                    f"({gam}docs/design-notes.md#gamma-placement), which says nothing about this bump, so whether a paper-mode design "
                     f"meets the constraints depends on which point of the LMI solution set the solver "
                     f"returns; ours keeps peak stroke at {bb[s]['peak_stroke_ratio']:.3f}, force at "
                     f"{bb[s]['peak_force_ratio']:.3f}. The paper's S3 controller is not recoverable from "

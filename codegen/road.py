@@ -11,7 +11,7 @@ the step resolves the same road more finely instead of drawing a new one.
 
 ISO 8608 (2016): one-sided displacement PSD Gd(n) = Gd(n0) (n / n0)^-2, n0 = 0.1 cycles/m, waviness 2,
 Gd(n0) = 16e-6 x 4^k m^3 for class A (k = 0) to H (k = 7); class C is 256e-6 m^3 (the paper prints
-2.56e-6, a misprint: NOTES 2). In time at speed V the road velocity is then white with the one-sided
+2.56e-6, a misprint: docs/design-notes.md#road-roughness). In time at speed V the road velocity is then white with the one-sided
 PSD (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz), the paper's model. The profile is synthesised in the spatial
 frequency domain (independent Gaussian Fourier coefficients, seeded, reproducible) on a grid of
 ``dx`` = 0.01 m with Gd exactly ISO from 0.011 cycles/m up to the grid's Nyquist 50 cycles/m (the
@@ -81,7 +81,7 @@ class Road:
         return np.diff(xg) / np.diff(t_edges)
 
     def energy(self, dt: float = 1e-4) -> float:
-        """int w^2 dt (m^2/s) at resolution dt: the disturbance energy rho of NOTES 4."""
+        """int w^2 dt (m^2/s) at resolution dt: the disturbance energy rho of docs/design-notes.md#energy-to-peak-guarantee."""
         n = max(1, int(round(self.duration / dt)))
         t = np.linspace(0.0, self.duration, n + 1)
         w = self.velocity_avg(t)

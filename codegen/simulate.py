@@ -34,7 +34,7 @@ Between two plant samples the plant (4 mechanical states + current, plus the sta
 upper controller) is linear with U and w constant, so x_{k+1} = Phi x_k + G_U U_k + G_w w_k with
 Phi = expm(A h) etc. computed once by one block matrix exponential. This is exact for any step h
 (no truncation error, stable whatever the stiffness: the current-loop/back-EMF coupling and the
-controller's 1 000-2 000 rad/s poles (NOTES 8) need no small step); the plant step is ts_lower /
+controller's 1 000-2 000 rad/s poles (docs/design-notes.md#controller-poles-sampling) need no small step); the plant step is ts_lower /
 ``substeps``, and refining it only resolves the road and the metrics' sampling more finely
 (halving it changes every metric by far less than 0.5 %, a tested property). Energies are integrated
 exactly too (:mod:`codegen.energy`, Van Loan quadrature).
@@ -264,7 +264,7 @@ class SimResult:
     @property
     def powers(self) -> dict[str, np.ndarray]:
         """Instantaneous powers (W) at the samples: mech_in (-u v), copper, terminal (-U I),
-        regen (-u v - R I^2, NOTES 3) and eq25 (u v - R I^2, as printed)."""
+        regen (-u v - R I^2, docs/design-notes.md#recovered-power-sign) and eq25 (u v - R I^2, as printed)."""
         uv = self.force * self.suspension_velocity
         cu = self.params.motor.resistance * self.current ** 2
         return {"mech_in": -uv, "copper": cu, "terminal": -self.voltage * self.current,

@@ -61,7 +61,7 @@ def test_bad_scheme(capsys):
 
 
 def test_missing_design_exit_2_subprocess():
-    """Rigorous at the paper's bump energy is infeasible (NOTES 4): no design, one line, exit 2."""
+    """Rigorous at the paper's bump energy is infeasible (docs/design-notes.md#energy-to-peak-guarantee): no design, one line, exit 2."""
     p = subprocess.run([sys.executable, "-m", "codegen", "simulate", "--scheme", "S1", "--mode", "rigorous",
                         "--duration", "0.5"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2

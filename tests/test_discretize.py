@@ -57,7 +57,7 @@ def test_dhinf_norm_against_frequency_grid():
     grid = _grid_norm(cl.A, cl.Bw, cl.Cz, cl.Dz)
     assert grid <= hn * (1 + 1e-9)
     assert grid >= hn * (1 - 2e-3)
-    # the peak is at the wheel-hop frequency sqrt(ku/mu) (NOTES 6), ~11 Hz
+    # the peak is at the wheel-hop frequency sqrt(ku/mu) (docs/design-notes.md#invariant-point), ~11 Hz
     assert dd.verification.hinf_frequency_hz == pytest.approx(math.sqrt(200000 / 40) / (2 * math.pi), rel=0.05)
 
 

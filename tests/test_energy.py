@@ -44,7 +44,7 @@ def test_exact_energies_agree_with_fine_trapezoid(default_params):
 def test_power_signs(default_params):
     """A short-circuited motor only dissipates: nothing reaches the terminals (U = 0), the car gives
     mechanical power, and the physical regen power is ~0, while eq. (25) as printed reports a large
-    negative value (NOTES 3)."""
+    negative value (docs/design-notes.md#recovered-power-sign)."""
     p = default_params
     m = metrics(run(p, "passive-short", R.iso8608("C", 30, 10, 1)))
     assert m["avg_power_terminal_w"] == 0.0

@@ -16,7 +16,7 @@ def test_defaults_are_the_papers_tables():
     assert (p.limits.hmax, p.limits.umax) == (0.08, 1000)
     assert (p.motor.supply_voltage, p.motor.resistance, p.motor.inductance, p.motor.phi) == (48, 0.92, 0.3, 90)
     assert p.tyre_static_load == pytest.approx((320 + 40) * 9.8)
-    # bump energy Am^2 pi^2 V / (2 L) (NOTES 4): 0.0822 m^2/s
+    # bump energy Am^2 pi^2 V / (2 L) (docs/design-notes.md#energy-to-peak-guarantee): 0.0822 m^2/s
     assert p.rho_bump == pytest.approx(0.1**2 * math.pi**2 * (30 / 3.6) / 10, rel=1e-12)
     assert p.rho_bump == pytest.approx(0.0822, abs=1e-4)
 

@@ -36,7 +36,7 @@ def test_report_end_to_end(tmp_path, capsys):
         w, h = _png_size((out / f).read_bytes())
         assert w >= 600 and h >= 400, f
     md = (out / "report.md").read_text()
-    for needle in ("80.64", "10.07", "1.78", "eq. (25)", "NOTES 2", "NOTES 3", "paper", "rigorous",
+    for needle in ("80.64", "10.07", "1.78", "eq. (25)", "docs/design-notes.md#road-roughness", "docs/design-notes.md#recovered-power-sign", "paper", "rigorous",
                    "hits the bump stop", "ISO 8608 class C"):
         assert needle in md, needle
     data = json.loads((out / "metrics.json").read_text())

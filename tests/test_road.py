@@ -19,7 +19,7 @@ def _band_power_iso(n1: float, n2: float, gd0: float) -> float:
 
 def test_iso_class_values():
     assert R.iso_gd0("A") == pytest.approx(16e-6)
-    assert R.iso_gd0("C") == pytest.approx(256e-6)   # NOTES 2: not the printed 2.56e-6
+    assert R.iso_gd0("C") == pytest.approx(256e-6)   # docs/design-notes.md#road-roughness: not the printed 2.56e-6
     assert R.iso_gd0("H") == pytest.approx(16e-6 * 4**7)
 
 
@@ -46,7 +46,7 @@ def test_iso_psd_matches_octave_bands():
 
 
 def test_road_velocity_is_white_at_the_iso_level():
-    """w = dxg/dt is white with one-sided PSD (2 pi n0)^2 Gd(n0) V (NOTES 2: one-sided)."""
+    """w = dxg/dt is white with one-sided PSD (2 pi n0)^2 Gd(n0) V (docs/design-notes.md#road-roughness: one-sided)."""
     V_kmh, fs = 54.0, 2000.0
     V = V_kmh / 3.6
     levels = []
@@ -78,7 +78,7 @@ def test_bump_shape_and_energy(default_params):
     t_half = 2.5 / V
     assert road.displacement(np.array([t_half]))[0] == pytest.approx(0.1, rel=1e-12)
     assert road.displacement(np.array([0.0, 5 / V + 0.1])).tolist() == pytest.approx([0.0, 0.0])
-    # rho = Am^2 pi^2 V / (2 L) (NOTES 4) = 0.0822 m^2/s
+    # rho = Am^2 pi^2 V / (2 L) (docs/design-notes.md#energy-to-peak-guarantee) = 0.0822 m^2/s
     assert road.energy(1e-5) == pytest.approx(0.1**2 * math.pi**2 * V / 10, rel=1e-6)
     assert road.energy(1e-5) == pytest.approx(0.0822, abs=1e-4)
 

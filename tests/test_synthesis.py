@@ -74,7 +74,7 @@ def test_feasible_verified_and_independently_checked(default_params, scheme, mod
 
 
 def test_s1_hinf_sits_on_the_invariant_point_limit(default_params):
-    """NOTES 6: gamma of S1 cannot go below w0 mu / ms, and the optimum reaches it."""
+    """docs/design-notes.md#invariant-point: gamma of S1 cannot go below w0 mu / ms, and the optimum reaches it."""
     v = default_params.vehicle
     limit = math.sqrt(v.ku / v.mu) * v.mu / v.ms
     d = synthesize_cached(default_params, "S1", "hinf")
@@ -84,7 +84,7 @@ def test_s1_hinf_sits_on_the_invariant_point_limit(default_params):
 def test_paper_mode_is_labelled_heuristic(default_params):
     d = synthesize_cached(default_params, "S1", "paper")
     assert "heuristic" in d.guarantee and "guarantees nothing" in d.guarantee
-    # the bound it does give: ||T_z4||_g < gamma (NOTES 5)
+    # the bound it does give: ||T_z4||_g < gamma (docs/design-notes.md#gamma-placement)
     assert np.max(d.verification.gh2_norms) < d.gamma
 
 
@@ -99,7 +99,7 @@ def test_rigorous_infeasible_with_envelope(default_params):
     res = ei.value.result
     assert res["feasible"] is False
     env = res["envelope"]
-    # NOTES 4: best worst-case peak about 1.9, guaranteed bump about 5 cm
+    # docs/design-notes.md#energy-to-peak-guarantee: best worst-case peak about 1.9, guaranteed bump about 5 cm
     assert 1.7 < env["best_peak"] < 2.1
     assert 0.04 < env["bump_height_max_m"] < 0.06
     assert env["bump_height_max_m"] == pytest.approx(
@@ -167,7 +167,7 @@ def test_pole_region_is_respected(default_params):
 
 
 def test_scs_is_selectable_and_judged_by_the_independent_check(default_params):
-    """SCS at practical tolerances often returns points that violate the LMIs (NOTES 7). Whatever it
+    """SCS at practical tolerances often returns points that violate the LMIs (docs/design-notes.md#lmi-scaling). Whatever it
     returns, the package must accept it exactly when the closed loop recomputed here (SLICOT norm of
     the recovered controller) meets the claimed gamma, and refuse it (one line) otherwise."""
     from codegen.errors import VerificationError

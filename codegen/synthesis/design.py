@@ -23,7 +23,7 @@ from .verify import Verification, verify
 MODES = ("paper", "rigorous", "hinf", "printed")
 
 MODE_GUARANTEES = {
-    "paper": ("heuristic (NOTES 5): gamma^2 on the w block of the bounded-real LMI and the lumped "
+    "paper": ("heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w block of the bounded-real LMI and the lumped "
               "peak LMI with corner I bound only ||T_z4||_g < gamma; this reproduces the paper's "
               "behaviour but guarantees nothing about the constraints for the bump"),
     "rigorous": ("guarantee: |z4_i(t)| <= 1 for every road velocity input with int(w^2 dt) <= rho "
@@ -108,7 +108,7 @@ def _solver_info(sol: LmiSolution) -> dict:
 
 
 def envelope(params: Params, scheme: str) -> tuple[Envelope, LmiSolution]:
-    """Guaranteed envelope (NOTES 4) for the configured peak form and pole region."""
+    """Guaranteed envelope (docs/design-notes.md#energy-to-peak-guarantee) for the configured peak form and pole region."""
     ds = params.design
     sp = scale_plant(plant(params, scheme), scaling_for(params))
     sol, status = solve_envelope(sp, peak_form=ds.peak_form, region=ds.pole_region, solver=ds.solver,
@@ -156,7 +156,7 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         notes.append("closed-loop pole region imposed (design.pole_region): disk r = "
                      f"{ds.pole_region.disk_radius:.1f} rad/s, decay {ds.pole_region.min_decay:g} 1/s, "
                      f"sector {ds.pole_region.max_angle_deg:g} deg; it makes the design unique "
-                     "where the unconstrained optimum is degenerate (NOTES 6) and keeps it samplable")
+                     "where the unconstrained optimum is degenerate (docs/design-notes.md#invariant-point) and keeps it samplable")
     if design_envelope:
         if mode != "rigorous":
             raise ConfigError("--design-envelope", True, "allowed only with --mode rigorous")

@@ -3,10 +3,10 @@
 With the closed-loop Lyapunov matrix P = [[Y, N], [N', *]], P^-1 = [[X, M], [M', *]] and the
 linearising variables (Ah, Bh, Ch, Dh), every closed-loop condition becomes an LMI in
 (X, Y, Ah, Bh, Ch, Dh). The problem is solved in scaled coordinates (stroke by hmax, tyre
-deflection by the static deflection, force by umax, y accordingly; NOTES 7), which leaves every
+deflection by the static deflection, force by umax, y accordingly; docs/design-notes.md#lmi-scaling), which leaves every
 norm unchanged because only states, u and y are scaled, never w or z.
 
-Forms (see NOTES 4 and 5):
+Forms (see docs/design-notes.md#energy-to-peak-guarantee and docs/design-notes.md#gamma-placement):
 
 - ``bounded-real``: [[He(AX + B2 Ch), *, *, *], [Ah + (A + B2 Dh Cy)', He(YA + Bh Cy), *, *],
   [B1', (Y B1)', -w I, *], [C1 X + D12 Ch, C1 + D12 Dh Cy, D11, -z I]] < 0 with
@@ -263,7 +263,7 @@ def solve_envelope(sp: ScaledPlant, *, peak_form: str, region: PoleRegion, solve
     """Minimise the common corner t of the peak LMIs with P^-1 >= Gramian (eq. 9a).
 
     At the optimum t*, c_i P^-1 c_i' <= t* for every channel, so rho_max = 1 / t* is the largest
-    road energy for which every normalised peak is guaranteed <= 1 (NOTES 4).
+    road energy for which every normalised peak is guaranteed <= 1 (docs/design-notes.md#energy-to-peak-guarantee).
     """
     pb = _Problem(sp, margin)
     t = cp.Variable(name="t", nonneg=True)

@@ -9,9 +9,10 @@
  * Precision : float (target host)
  * Inputs    : sha256 b52bb65b44e4893c040cec7a4dcab043ceb8ee01aecfd612b53def6933cfb194
  *
- * Guarantee (paper mode): heuristic (NOTES 5): gamma^2 on the w block of the bounded-real LMI
- * and the lumped peak LMI with corner I bound only ||T_z4||_g < gamma; this reproduces the
- * paper's behaviour but guarantees nothing about the constraints for the bump.
+ * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
+ * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
+ * gamma; this reproduces the paper's behaviour but guarantees nothing about the constraints for
+ * the bump.
  *
  * NOT guaranteed: the constraint limits for the paper's bump (the paper-mode LMIs bound
  * ||T_z4||_g < gamma only), robustness to parameter changes, and behaviour while the current or
