@@ -1,0 +1,96 @@
+"""Shared option definitions of the subcommands: enumerations as argparse ``choices``, ``--json``.
+
+Every enumeration is taken from the module that defines it (``codegen.plant.SCHEMES``,
+``codegen.emit.PRECISIONS``, ...) or from the config field's metadata in ``codegen.params`` when
+the option overrides a config field. Those modules import numpy, scipy or cvxpy, so
+:class:`Choices` imports its module only when argparse first looks at the choices (checking a given
+value, or printing help): ``gen-controller config show`` does not pay for cvxpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Sequence
+
+
+class Choices(Sequence):
+    """The allowed values of an option, read from their source on first use.
+
+    ``source``: ``"module:ATTR"`` (a tuple defined in that module) or ``"params:section.field"``
+    (the ``choices`` of a config field's metadata). ``exclude``: values of the source that this
+    option does not accept.
+    """
+
+    def __init__(self, source: str, exclude: tuple[str, ...] = ()):
+        self._source, self._exclude = source, exclude
+        self._values: tuple[str, ...] | None = None
+
+    def _load(self) -> tuple[str, ...]:
+        if self._values is None:
+            kind, _, name = self._source.partition(":")
+            values = field_choices(name) if kind == "params" else getattr(importlib.import_module(kind), name)
+            self._values = tuple(v for v in values if v not in self._exclude)
+        return self._values
+
+    def __getitem__(self, i):
+        return self._load()[i]
+
+    def __len__(self) -> int:
+        return len(self._load())
+
+    def __contains__(self, value) -> bool:
+        return value in self._load()
+
+    def __repr__(self) -> str:
+        return f"Choices({self._source!r})"
+
+
+def field_choices(path: str) -> tuple[str, ...]:
+    """The choices of a config field from its metadata, e.g. ``field_choices("design.mode")``."""
+    import dataclasses
+
+    from .. import params as P
+
+    cls = P.Params
+    *sections, name = path.split(".")
+    for sec in sections:
+        cls = type(getattr(cls(), sec))
+    return tuple({f.name: f.metadata for f in dataclasses.fields(cls)}[name]["choices"])
+
+
+# the enumerations of the command line, each from its single source
+SCHEMES = Choices("codegen.plant:SCHEMES")
+SIM_SCHEMES = Choices("codegen.simulate:SCHEME_CHOICES")      # S1-S3 and the passive references
+MODES = Choices("codegen.synthesis.design:MODES")
+RENDER_MODES = Choices("codegen.synthesis.design:MODES", exclude=("printed",))  # printed: infeasible by construction
+SOLVERS = Choices("params:design.solver")                     # the solvers codegen.synthesis.lmi accepts
+METHODS = Choices("codegen.discretize:METHODS")
+ISO_CLASSES = Choices("codegen.road:ISO_CLASSES")
+PRECISIONS = Choices("codegen.emit:PRECISIONS")
+TARGETS = Choices("codegen.emit:TARGETS")
+REALIZATIONS = Choices("codegen.realize:FORMS")
+ROADS = Choices("codegen.road:KINDS")
+DEMO_ROADS = Choices("codegen.road:KINDS", exclude=("step", "sweep"))  # the CAN demo's scenarios
+
+SOLVER_HELP = ("LMI solver, one of %(choices)s (default: design.solver, built in clarabel). "
+               "scs is a first-order solver: at its default accuracy its solutions fail the "
+               "a-posteriori verification (verified norm above gamma) for S2 and S3 in every mode "
+               "and for S1 in paper mode; use clarabel")
+
+
+def add_choice(p: argparse.ArgumentParser, flag: str, choices: Choices, help: str, *,
+               default=None, required: bool = False, metavar: str | None = None, dest: str | None = None) -> None:
+    """An enumeration option; ``help`` may use ``%(choices)s`` and ``%(default)s``.
+
+    The explicit metavar keeps argparse from reading the choices while the parser is built.
+    """
+    kw = {"dest": dest} if dest else {}
+    p.add_argument(flag, choices=choices, default=default, required=required,
+                   metavar=metavar or flag.lstrip("-").split("-")[0].upper(), help=help, **kw)
+
+
+def add_json_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object on stdout: the result, the files written with their "
+                        "sha256, warnings and timings (human output otherwise)")
