@@ -11,18 +11,20 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import DEMO_ROADS, SCHEMES, add_choice, add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("can-demo", help="closed loop over virtual CAN: ECU and motor-drive nodes, plant node")
-    p.add_argument("--scheme", default="S1", help="S1 (default), S2 or S3")
-    p.add_argument("--road", default="bump", help="bump (default) or iso8608")
+    add_choice(p, "--scheme", SCHEMES, "one of %(choices)s (default: %(default)s)", default="S1")
+    add_choice(p, "--road", DEMO_ROADS, "one of %(choices)s (default: %(default)s)", default="bump")
     p.add_argument("--duration", type=float, help="s (default: bump 3 s, iso8608 params.road.duration)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the plant by the wall clock at the upper rate (default: lock-step)")
     p.add_argument("--regen", action="store_true", help="ECU requests REGEN_ONLY instead of ACTIVE")
     p.add_argument("--out", default="can-demo", help="output folder (replaced atomically; default ./can-demo)")
     add_config_argument(p)
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -37,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
     from ..fsutil import atomic_write_tree, check_output_dir
     from ..simulate import metrics
     from ..canbus import dbc, reference, report, scenario as S, vcan
+    from .output import Run
+
+    run_ = Run("can-demo", args.json)
 
     if args.scheme not in ("S1", "S2", "S3"):
         raise ConfigError("--scheme", args.scheme, "allowed one of S1, S2, S3")
@@ -48,11 +53,14 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(vcan.unavailable_reason())
     road = R.from_params(prm, args.road, duration=args.duration)
     with tempfile.TemporaryDirectory(prefix="can-demo-") as td:
-        bench = S.prepare(prm, args.scheme, road, td)
+        with run_.phase("build", "generating and compiling the ECU and drive nodes"):
+            bench = S.prepare(prm, args.scheme, road, td)
         sc = S.Scenario("demo", realtime=args.realtime, regen=args.regen, candump=True)
-        res = S.run(bench, [sc], timeout=120.0 + 4.0 * road.duration)[0]
-        sil_q = reference.in_process(prm, road, bench.emission, bench.net)
-        sil = reference.in_process(prm, road, bench.emission)
+        with run_.phase("bus", f"running {args.scheme} on {road.name} over vcan"):
+            res = S.run(bench, [sc], timeout=120.0 + 4.0 * road.duration)[0]
+        with run_.phase("reference", "in-process SIL references"):
+            sil_q = reference.in_process(prm, road, bench.emission, bench.net)
+            sil = reference.in_process(prm, road, bench.emission)
         db = cantools.database.load_file(str(bench.workdir / "suspension.dbc"))
         harness = cantools.database.load_file(str(bench.workdir / "harness.dbc"))
         mb, mq, ms = metrics(res.sim), metrics(sil_q), metrics(sil)
@@ -79,6 +87,6 @@ def run(args: argparse.Namespace) -> int:
             "harness.dbc": (bench.workdir / "harness.dbc").read_bytes(),
         }
     atomic_write_tree(out, files, marker="summary.json")
-    print(text, end="")
-    print(f"wrote {', '.join(sorted(files))} to {out}")
+    run_.wrote_tree(out, files)
+    run_.finish({"out": str(out), **js}, f"{text}wrote {', '.join(sorted(files))} to {out}")
     return 0

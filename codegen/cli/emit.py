@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import (METHODS, PRECISIONS, REALIZATIONS, RENDER_MODES, SCHEMES, TARGETS, add_choice,
+                      add_json_argument)
 
 
 def hz(text: str) -> float:
@@ -13,21 +15,27 @@ def hz(text: str) -> float:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emit", help="generate C for one scheme (method, rates, precision, target)")
-    p.add_argument("--scheme", required=True, help="S1, S2 or S3")
-    p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
-    p.add_argument("--method", help="tustin | zoh (default: sampling.method)")
-    p.add_argument("--prewarp", type=hz, metavar="HZ", help="tustin prewarp frequency (Hz)")
+    add_choice(p, "--scheme", SCHEMES, "one of %(choices)s (required)", required=True)
+    add_choice(p, "--mode", RENDER_MODES, "one of %(choices)s (default: design.mode, built in paper); "
+                                          "the LMI solver is design.solver: scs fails the verification "
+                                          "(see `synth --help`)")
+    add_choice(p, "--method", METHODS, "discretization, one of %(choices)s (default: sampling.method, "
+                                       "built in tustin)")
+    p.add_argument("--prewarp", type=hz, metavar="HZ", help="tustin prewarp frequency (Hz; default: sampling.prewarp_hz, built in none)")
     p.add_argument("--delay", action="store_true", default=None,
-                   help="one sample of computation delay in the upper controller")
-    p.add_argument("--rate-upper", type=hz, metavar="HZ", help="upper controller rate (Hz)")
-    p.add_argument("--rate-lower", type=hz, metavar="HZ", help="current loop rate (Hz)")
-    p.add_argument("--precision", default="float", help="float | double | fixed16 | fixed32")
-    p.add_argument("--target", default="host", help="host | cortex-m4f | cortex-m0")
-    p.add_argument("--realization", default="modal", help="modal (default) | schur | direct")
+                   help="one sample of computation delay in the upper controller (default: sampling.delay, "
+                        "built in off)")
+    p.add_argument("--rate-upper", type=hz, metavar="HZ", help="upper controller rate (Hz; default: sampling.rate_upper, built in 1000)")
+    p.add_argument("--rate-lower", type=hz, metavar="HZ", help="current loop rate (Hz; default: sampling.rate_lower, built in 10000)")
+    add_choice(p, "--precision", PRECISIONS, "one of %(choices)s (default: %(default)s)", default="float")
+    add_choice(p, "--target", TARGETS, "one of %(choices)s (default: %(default)s)", default="host")
+    add_choice(p, "--realization", REALIZATIONS, "state-space form of the C, one of %(choices)s "
+                                                 "(default: %(default)s)", default="modal")
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_config_argument(p)
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -35,20 +43,39 @@ def run(args: argparse.Namespace) -> int:
     from .. import params as P
     from ..emit import build
     from ..fsutil import check_output_dir
+    from .output import Run
 
+    run = Run("emit", args.json)
     check_output_dir(args.out, "--out")  # fail before the (slower) design
-    em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
-               rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
-               delay=args.delay, precision=args.precision, target=args.target,
-               realization=args.realization, design_envelope=args.design_envelope)
-    em.write(args.out, "--out")
-    import sys
+    with run.phase("build", f"{args.scheme}: design, discretization, verification and rendering"):
+        em = build(P.load(args.config), args.scheme, mode=args.mode, method=args.method,
+                   rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
+                   delay=args.delay, precision=args.precision, target=args.target,
+                   realization=args.realization, design_envelope=args.design_envelope)
+    with run.phase("write"):
+        em.write(args.out, "--out")
+    run.wrote_tree(args.out, em.files)
 
     from ..emit import warnings
     for warn in warnings(em.manifest):
-        print(f"gen-controller: warning: {warn}", file=sys.stderr)
-    v = em.discrete.verification
-    print(f"{args.out}: {em.prefix} ({em.precision}, {em.target}), {len(em.files)} files; "
-          f"{em.discrete.method} at {1 / em.discrete.ts_upper:g} Hz, sampled max |z| {v.max_abs_pole:.6f}, "
-          f"H-inf {v.hinf_norm:.5g} vs continuous {v.hinf_norm_continuous:.5g} ({v.norm_degradation:+.2%})")
+        run.warn(warn)
+    run.finish(emission_result(em), emission_line(args.out, em))
     return 0
+
+
+def emission_result(em) -> dict:
+    """The JSON result fields of one emission."""
+    dd, v = em.discrete, em.discrete.verification
+    d = dd.design
+    return {"scheme": d.scheme, "mode": d.mode, "prefix": em.prefix, "precision": em.precision,
+            "target": em.target, "method": dd.method, "rate_upper_hz": 1 / dd.ts_upper,
+            "rate_lower_hz": 1 / dd.ts_lower, "realization": dd.realization_name,
+            "design_source": d.solver.get("name"), "gamma": d.gamma, "params_sha256": d.params.digest(),
+            "discrete_verification": v.as_dict()}
+
+
+def emission_line(out, em) -> str:
+    v = em.discrete.verification
+    return (f"{out}: {em.prefix} ({em.precision}, {em.target}), {len(em.files)} files; "
+            f"{em.discrete.method} at {1 / em.discrete.ts_upper:g} Hz, sampled max |z| {v.max_abs_pole:.6f}, "
+            f"H-inf {v.hinf_norm:.5g} vs continuous {v.hinf_norm_continuous:.5g} ({v.norm_degradation:+.2%})")

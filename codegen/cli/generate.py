@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resynthesize", action="store_true",
                    help="solve the LMIs afresh instead of using the designs recorded in --out")
     add_config_argument(p)
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -32,22 +34,30 @@ def run(args: argparse.Namespace) -> int:
     from ..emit import default_emissions
     from ..emit import DEFAULT_SCHEMES
     from ..fsutil import check_output_dir
+    from .emit import emission_result
+    from .output import Run
 
+    run = Run("generate", getattr(args, "json", False))
     out = Path(args.out)
     for scheme in DEFAULT_SCHEMES:
         check_output_dir(out / scheme, "--out")
     params = P.load(args.config)
     recorded = None if getattr(args, "resynthesize", False) else out
-    emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
-    import sys
+    with run.phase("build", "S1-S3: designs, discretization, verification and rendering"):
+        emissions = default_emissions(params, recorded=recorded)  # everything is verified before writing
 
     from ..emit import warnings
+    lines, results = [], {}
     for scheme, em in emissions.items():
-        em.write(out / scheme, "--out")
+        with run.phase("write"):
+            em.write(out / scheme, "--out")
+        run.wrote_tree(out / scheme, em.files)
         for warn in warnings(em.manifest):
-            print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
+            run.warn(f"{scheme}: {warn}")
         v = em.discrete.verification
         src = "recorded design" if em.discrete.design.solver.get("name") == "recorded" else "synthesized"
-        print(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
-              f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
+        lines.append(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
+                     f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
+        results[scheme] = emission_result(em)
+    run.finish({"out": str(out), "emissions": results}, "\n".join(lines))
     return 0

@@ -5,24 +5,34 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="paper-reproduction report: report.md, PNG figures, metrics.json")
     add_config_argument(p)
     p.add_argument("--out", default="report", metavar="DIR", help="output directory (default ./report)")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import json
     import sys
 
     from .. import params as P
     from ..report import write_report
+    from .output import Run
 
+    run = Run("report", args.json)
     prm = P.load(args.config)
-    files = write_report(prm, args.out)
-    if sys.stderr.isatty():  # quiet unless on a terminal
+    with run.phase("report", show=False):  # each simulation draws its own progress bar
+        files = write_report(prm, args.out)
+    run.wrote_tree(args.out, files)
+    if sys.stderr.isatty() and not args.json:  # quiet unless on a terminal
         print(f"wrote {len(files)} files to {args.out}/ (report.md, "
               f"{sum(1 for f in files if f.endswith('.png'))} figures, metrics.json)", file=sys.stderr)
+    run.finish({"out": str(args.out), "params_sha256": prm.digest(),
+                "figures": sorted(f for f in files if f.endswith(".png")),
+                "metrics": json.loads(files["metrics.json"])})
     return 0

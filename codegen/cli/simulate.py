@@ -3,29 +3,34 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 from . import add_config_argument
+from .options import ISO_CLASSES, RENDER_MODES, ROADS, SIM_SCHEMES, add_choice, add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="closed-loop simulation: metrics as a table or JSON, series as CSV")
-    p.add_argument("--scheme", required=True, help="S1, S2, S3, passive (open circuit) or passive-short")
-    p.add_argument("--mode", help="paper | rigorous | hinf (default: design.mode)")
+    add_choice(p, "--scheme", SIM_SCHEMES, "one of %(choices)s (required; passive: open circuit, "
+                                           "passive-short: shorted winding)", required=True)
+    add_choice(p, "--mode", RENDER_MODES, "one of %(choices)s (default: design.mode, built in paper)")
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
-    p.add_argument("--upper", default="discrete", help="discrete (sampled, as the C runs; default) or continuous")
-    p.add_argument("--road", default="bump", help="bump (default), iso8608, step or sweep")
-    p.add_argument("--class", dest="iso_class", help="ISO 8608 class A-H (default: road.iso_class)")
+    p.add_argument("--upper", default="discrete", choices=("discrete", "continuous"), metavar="UPPER",
+                   help="upper controller: discrete (sampled, as the C runs) or continuous "
+                        "(default: %(default)s)")
+    add_choice(p, "--road", ROADS, "one of %(choices)s (default: %(default)s)", default="bump")
+    add_choice(p, "--class", ISO_CLASSES, "ISO 8608 class, one of %(choices)s (default: road.iso_class, "
+                                          "built in C)", dest="iso_class")
     p.add_argument("--speed", type=float, help="vehicle speed in km/h (default: bump/road speed)")
     p.add_argument("--duration", type=float, help="simulated time in s")
     p.add_argument("--seed", type=int, help="random-road seed (default: road.seed)")
-    p.add_argument("--substeps", type=int, default=1, help="plant steps per lower-loop sample (default 1)")
+    p.add_argument("--substeps", type=int, default=1, help="plant steps per lower-loop sample (default: %(default)s)")
     add_config_argument(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically)")
-    p.add_argument("--csv-every", type=int, default=1, metavar="N", help="write every N-th plant sample")
+    add_json_argument(p)
+    p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically); "
+                                                 "'-': to stdout (then the metrics go to stderr)")
+    p.add_argument("--csv-every", type=int, default=1, metavar="N",
+                   help="write every N-th plant sample (default: %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -45,17 +50,55 @@ def series_table(res, every: int = 1):
     return np.column_stack(cols)[::every]
 
 
-def write_csv(path: str, res, every: int = 1) -> None:
+def csv_text(res, every: int = 1) -> str:
+    """The time series as CSV text, one header line of :data:`CSV_COLUMNS`."""
     import io
 
     import numpy as np
 
-    from ..fsutil import atomic_write_text
-
     buf = io.StringIO()
     np.savetxt(buf, series_table(res, every), delimiter=",", fmt="%.10g", header=",".join(CSV_COLUMNS),
                comments="")
-    atomic_write_text(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_csv(path: str, res, every: int = 1) -> None:
+    """Write the series to ``path`` atomically, or to stdout for ``path == "-"``."""
+    if path == "-":
+        import sys
+
+        sys.stdout.write(csv_text(res, every))
+        sys.stdout.flush()
+        return
+    from ..fsutil import atomic_write_text
+
+    atomic_write_text(path, csv_text(res, every))
+
+
+# signals checked for divergence, the controller's output first (where a windup shows first)
+_SIGNALS = (("i_ref_a", lambda r: r.i_ref), ("current_a", lambda r: r.current),
+            ("voltage_v", lambda r: r.voltage), ("stroke_m", lambda r: r.states[:, 0]),
+            ("body_velocity_m_s", lambda r: r.states[:, 1]), ("tyre_deflection_m", lambda r: r.states[:, 2]),
+            ("wheel_velocity_m_s", lambda r: r.states[:, 3]))
+
+
+def check_finite(res) -> None:
+    """Raise a one-line :class:`~codegen.errors.UserError` naming the first signal that is not
+    finite and the time it became so: a diverged run has no meaningful metrics."""
+    import numpy as np
+
+    from ..errors import UserError
+
+    first = None  # (sample index, signal, value)
+    for name, get in _SIGNALS:
+        x = np.asarray(get(res), float)
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size and (first is None or bad[0] < first[0]):
+            first = (int(bad[0]), name, float(x[bad[0]]))
+    if first is not None:
+        k, name, value = first
+        raise UserError(f"the simulation diverged: {name} = {value} at t = {res.t[k]:.6g} s "
+                        f"({res.label} on {res.road.name}); no metrics are reported")
 
 
 def format_table(m: dict) -> str:
@@ -80,7 +123,11 @@ def run(args: argparse.Namespace) -> int:
     from ..simulate import SCHEME_CHOICES, metrics, progress_bar
     from ..simulate import run as sim_run
     from ..synthesis.design import MODES
+    import sys
 
+    from .output import Run
+
+    run = Run("simulate", args.json)
     prm = P.load(args.config)
     if args.scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
@@ -105,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
     if args.substeps < 1:
         raise ConfigError("--substeps", args.substeps, "allowed an integer >= 1")
-    if args.csv:
+    if args.csv and args.csv != "-":
         from pathlib import Path
 
         from ..fsutil import check_writable_dir
@@ -115,16 +162,19 @@ def run(args: argparse.Namespace) -> int:
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
     mode = None if passive else (args.mode or prm.design.mode)
-    res = sim_run(prm, args.scheme, road, mode or "paper", upper=args.upper,
-                  design_envelope=args.design_envelope, substeps=args.substeps,
-                  progress=progress_bar(f"{args.scheme} {road.name}"))
-    m = metrics(res, prm)
+    with run.phase("simulation", show=False):  # the simulation draws its own progress bar
+        res = sim_run(prm, args.scheme, road, mode or "paper", upper=args.upper,
+                      design_envelope=args.design_envelope, substeps=args.substeps,
+                      progress=progress_bar(f"{args.scheme} {road.name}"))
+    check_finite(res)
+    with run.phase("metrics"):
+        m = metrics(res, prm)
     m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m}
     if args.csv:
-        write_csv(args.csv, res, args.csv_every)
-    if args.json:
-        json.dump(m, sys.stdout, indent=2)
-        print()
-    else:
-        print(format_table(m))
+        with run.phase("csv"):
+            write_csv(args.csv, res, args.csv_every)
+        if args.csv != "-":
+            run.wrote(args.csv)
+    # with the CSV on stdout, the metrics (table or JSON) go to stderr
+    run.finish(m, format_table(m), stream=sys.stderr if args.csv == "-" else None)
     return 0

@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 from . import add_config_argument
+from .options import MODES, SCHEMES, SOLVER_HELP, SOLVERS, add_choice, add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth", help="LMI synthesis of the upper controller, verified a posteriori")
-    p.add_argument("--scheme", required=True, help="S1, S2 or S3")
-    p.add_argument("--mode", help="paper | rigorous | hinf | printed (default: design.mode)")
-    p.add_argument("--solver", help="clarabel (default) or scs")
+    add_choice(p, "--scheme", SCHEMES, "one of %(choices)s (required)", required=True)
+    add_choice(p, "--mode", MODES, "one of %(choices)s (default: design.mode, built in paper)")
+    add_choice(p, "--solver", SOLVERS, SOLVER_HELP)
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for envelope_margin x the largest guaranteed rho")
     add_config_argument(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -53,24 +52,27 @@ def run(args: argparse.Namespace) -> int:
     from ..plant import SCHEMES
     from ..synthesis.design import MODES
 
-    prm = P.load(args.config)  # validate everything before the (slow) solver import
-    if args.solver:
-        prm = P.override(prm, "design", solver=args.solver)
-    if args.scheme not in SCHEMES:
-        raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEMES))
-    if args.mode is not None and args.mode not in MODES:
-        raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(MODES))
-    from ..synthesis import synthesize
+    from .output import Run
+
+    run = Run("synth", args.json)
+    with run.phase("load"):
+        prm = P.load(args.config)  # validate everything before the (slow) solver import
+        if args.solver is not None:
+            prm = P.override(prm, "design", solver=args.solver)
+        if args.scheme not in SCHEMES:
+            raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEMES))
+        if args.mode is not None and args.mode not in MODES:
+            raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(MODES))
+        from ..synthesis import synthesize
 
     try:
-        d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
+        with run.phase("synthesis", f"{args.scheme} {args.mode or prm.design.mode}: LMIs and verification"):
+            d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
     except InfeasibleDesign as err:
         if args.json and isinstance(err.result, dict):
-            print(json.dumps(err.result, indent=2))
+            run.finish(err.result)  # what the solver found, then the one-line error
+        else:
+            run.close()
         raise
-    if args.json:
-        json.dump(d.to_json(), sys.stdout, indent=2)
-        print()
-    else:
-        print(_summary(d))
+    run.finish(d.to_json(), _summary(d))
     return 0
