@@ -11,7 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from codegen.cli import main
+from codegen.cli import main as _main
+
+
+def main(argv: list[str]) -> int:
+    """The process's exit code: argparse exits (SystemExit) on a value outside an option's choices."""
+    try:
+        return _main(argv)
+    except SystemExit as exc:
+        return exc.code
 from codegen.emit import build, default_emissions, diff_tree, tree_files
 from codegen import params as P
 

@@ -10,7 +10,15 @@ import sys
 import numpy as np
 import pytest
 
-from codegen.cli import main
+from codegen.cli import main as _main
+
+
+def main(argv: list[str]) -> int:
+    """The process's exit code: argparse exits (SystemExit) on a value outside an option's choices."""
+    try:
+        return _main(argv)
+    except SystemExit as exc:
+        return exc.code
 
 JSON_KEYS = {"scheme", "road", "peak_body_acc", "rms_body_acc", "rms_body_acc_wk", "peak_stroke_ratio",
              "peak_tyre_load_ratio", "peak_force_ratio", "avg_power_regen_w", "avg_power_eq25_w",

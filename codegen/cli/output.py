@@ -15,6 +15,7 @@ import contextlib
 import hashlib
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -73,9 +74,8 @@ class _Ticker:
         self._thread: threading.Thread | None = None
 
     def start(self, label: str) -> None:
-        with self.lock:
+        with self.lock:  # drawn from 0.5 s on: a phase shorter than that shows nothing
             self.label, self.t0 = label, time.monotonic()
-        self._draw()
         if self._thread is None:
             self._thread = threading.Thread(target=self._loop, daemon=True)
             self._thread.start()
@@ -89,6 +89,10 @@ class _Ticker:
             if self.label is None:
                 return
             text = f"{self.prefix}: {self.label} ... {time.monotonic() - self.t0:.0f} s"
+            try:  # one terminal line, or the \r rewrite leaves a trail
+                text = text[:max(20, os.get_terminal_size(self.stream.fileno()).columns - 1)]
+            except (OSError, ValueError, AttributeError):
+                pass
             pad = max(0, self.width - len(text))
             self.width = len(text)
             try:
