@@ -1,0 +1,260 @@
+"""`--json` on every subcommand: one strict JSON object on stdout, run as a real process.
+
+Each command runs as ``python -m codegen`` with PYTHONPATH set to this checkout. Its stdout must
+hold exactly one JSON object that parses in strict mode (a NaN or Infinity token fails the test),
+and what it reports is checked against something independent: the sha256 of each written file
+against hashlib on the file on disk, the list of files against the folder, check's staleness
+against a byte altered in a copy of generated/, the params digest against codegen.params.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen import params as P
+
+ROOT = Path(__file__).resolve().parents[1]
+RESERVED = {"command", "written", "warnings", "timings_s"}
+
+
+def _reject(token: str):
+    raise AssertionError(f"non-strict JSON token {token} on stdout")
+
+
+def strict_json(text: str) -> dict:
+    """Exactly one JSON object in ``text`` (whitespace around it only), strictly parsed."""
+    dec = json.JSONDecoder(parse_constant=_reject)
+    obj, end = dec.raw_decode(text.lstrip())
+    assert text.lstrip()[end:].strip() == "", f"more than one JSON value on stdout: {text[end:][:200]!r}"
+    assert isinstance(obj, dict), f"stdout holds a {type(obj).__name__}, not an object"
+    return obj
+
+
+def cli(*args: str, cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def run_json(*args: str, rc: int = 0, cwd: Path | None = None) -> dict:
+    r = cli(*args, "--json", cwd=cwd)
+    assert r.returncode == rc, r.stderr[-3000:]
+    obj = strict_json(r.stdout)
+    assert RESERVED <= set(obj), sorted(obj)
+    assert isinstance(obj["warnings"], list) and all(isinstance(w, str) for w in obj["warnings"])
+    for w in obj["warnings"]:  # also printed on stderr
+        assert w in r.stderr
+    t = obj["timings_s"]
+    assert t["total"] >= 0 and all(isinstance(v, float) and 0 <= v <= t["total"] + 1e-6
+                                   for k, v in t.items()), t
+    return obj
+
+
+def assert_written(obj: dict, root: Path, cwd: Path | None = None) -> dict[str, str]:
+    """Every reported file exists with that size and sha256; together they are the folder."""
+    got = {}
+    for w in obj["written"]:
+        p = Path(w["path"])
+        p = p if p.is_absolute() else (cwd or Path.cwd()) / p
+        data = p.read_bytes()
+        assert w["sha256"] == hashlib.sha256(data).hexdigest(), p
+        assert w["bytes"] == len(data), p
+        got[p.resolve().relative_to(root.resolve()).as_posix()] = w["sha256"]
+    on_disk = {q.relative_to(root).as_posix() for q in root.rglob("*") if q.is_file()}
+    assert set(got) == on_disk
+    return got
+
+
+def test_strict_parser_rejects_nan():
+    with pytest.raises(AssertionError, match="NaN"):
+        strict_json('{"x": NaN}')
+    with pytest.raises(AssertionError, match="more than one"):
+        strict_json('{"x": 1}\n{"y": 2}')
+
+
+def test_config_show_and_schema_json():
+    obj = run_json("config", "show", "--config", str(ROOT / "examples" / "heavier_car.toml"))
+    assert obj["command"] == "config show"
+    prm = P.load(ROOT / "examples" / "heavier_car.toml")
+    assert obj["params_sha256"] == prm.digest()
+    assert P.from_dict({k: {kk: vv for kk, vv in v.items()} for k, v in obj["config"].items()}).digest() \
+        == prm.digest()
+    assert obj["written"] == []
+    sch = run_json("config", "schema")
+    assert sch["command"] == "config schema"
+    assert sch["schema"]["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+
+
+def test_synth_json():
+    obj = run_json("synth", "--scheme", "S1")
+    assert obj["command"] == "synth" and obj["scheme"] == "S1"
+    assert obj["params_sha256"] == P.load(None).digest()
+    assert obj["written"] == [] and "synthesis" in obj["timings_s"]
+    # gamma bounds the verified norm (both reported; the bound is the LMI's)
+    assert obj["hinf_norm_verified"] <= obj["gamma"] * (1 + 1e-3)
+
+
+def test_simulate_json_and_csv_sha256(tmp_path):
+    f = tmp_path / "s.csv"
+    obj = run_json("simulate", "--scheme", "S1", "--duration", "0.5", "--csv", str(f), "--csv-every", "2")
+    assert obj["command"] == "simulate" and obj["road"] == "bump"
+    assert_written(obj, tmp_path)
+    rows = list(csv.reader(io.StringIO(f.read_text())))
+    assert len(rows) - 1 == 5000 // 2 + 1
+    # a metric recomputed from the CSV written
+    col = rows[0].index("stroke_ratio")
+    peak = max(abs(float(r[col])) for r in rows[1:])
+    assert peak == pytest.approx(obj["peak_stroke_ratio"], rel=1e-3)
+
+
+def test_simulate_csv_to_stdout():
+    r = cli("simulate", "--scheme", "passive-short", "--duration", "0.2", "--csv", "-", "--csv-every", "10")
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.reader(io.StringIO(r.stdout)))
+    assert rows[0][:2] == ["t_s", "stroke_m"] and len(rows) - 1 == 2000 // 10 + 1
+    assert float(rows[-1][0]) == pytest.approx(0.2)
+    assert "peak_body_acc" in r.stderr          # the metrics table moved to stderr
+
+
+def test_simulate_never_prints_nan():
+    """The run that printed NaN for every metric: now either finite metrics (exit 0) or one line
+    naming the diverged signal and its time (exit 2), never a NaN token."""
+    r = cli("simulate", "--scheme", "S2", "--mode", "hinf", "--road", "iso8608", "--class", "E",
+            "--speed", "60", "--duration", "20", "--json")
+    assert "NaN" not in r.stdout and "Infinity" not in r.stdout
+    if r.returncode == 0:
+        obj = strict_json(r.stdout)
+        nums = [v for v in obj.values() if isinstance(v, float) or v is None]
+        assert None not in nums and all(np.isfinite(nums))
+    else:
+        from codegen.cli.simulate import CSV_COLUMNS
+        assert r.returncode == 2 and r.stdout == ""
+        assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+        assert "diverged" in r.stderr and " at t = " in r.stderr
+        assert any(f" {c} = " in r.stderr for c in CSV_COLUMNS)
+
+
+def test_check_finite_names_signal_and_time():
+    """A run with one non-finite sample: the error names that signal and its sample time."""
+    from codegen import road as R
+    from codegen.cli.simulate import check_finite
+    from codegen.errors import UserError
+    from codegen.simulate import run
+
+    prm = P.load(None)
+    res = run(prm, "S1", R.bump(prm, duration=0.05), "paper")
+    check_finite(res)                           # a finite run passes
+    k = 123
+    res.current[k + 5] = np.inf
+    res.i_ref[k] = np.nan                        # the earlier one is reported
+    with pytest.raises(UserError) as exc:
+        check_finite(res)
+    msg = str(exc.value)
+    assert "i_ref_a = nan" in msg and f"t = {res.t[k]:.6g} s" in msg and "\n" not in msg
+
+
+def test_nonfinite_result_becomes_null_with_warning(capsys):
+    from codegen.cli.output import Run
+
+    r = Run("x", json_mode=True)
+    r.finish({"a": 1.5, "b": {"c": float("nan")}, "d": [float("-inf"), np.float64(2.0)]})
+    out = capsys.readouterr()
+    obj = strict_json(out.out)
+    assert obj["a"] == 1.5 and obj["b"]["c"] is None and obj["d"] == [None, 2.0]
+    assert any("b.c" in w for w in obj["warnings"]) and any("d[0]" in w for w in obj["warnings"])
+    assert "b.c" in out.err
+
+
+def test_emit_json(tmp_path):
+    out = tmp_path / "e"
+    obj = run_json("emit", "--scheme", "S2", "--precision", "fixed32", "--out", str(out))
+    assert obj["command"] == "emit" and obj["precision"] == "fixed32" and obj["scheme"] == "S2"
+    got = assert_written(obj, out)
+    man = json.loads((out / "manifest.json").read_text())
+    for name, sha in man["files"].items():       # the manifest's own record agrees
+        assert got[name] == sha
+    assert obj["params_sha256"] == man["inputs_sha256"] == P.load(None).digest()
+
+
+def test_generate_json(tmp_path):
+    obj = run_json("generate", "--out", "gen", cwd=tmp_path)
+    assert obj["command"] == "generate" and set(obj["emissions"]) == {"S1", "S2", "S3"}
+    got = assert_written(obj, tmp_path / "gen", cwd=tmp_path)
+    assert len(got) == sum(len(json.loads((tmp_path / "gen" / s / "manifest.json").read_text())["files"]) + 1
+                           for s in ("S1", "S2", "S3"))
+
+
+def test_check_json_reports_real_staleness(tmp_path):
+    copy = tmp_path / "generated"
+    shutil.copytree(ROOT / "generated", copy)
+    ok = run_json("check", "--dir", str(copy))
+    assert ok["command"] == "check" and ok["status"] == "up-to-date" and ok["stale_files"] == []
+    assert ok["written"] == []
+    victim = copy / "S2" / "regen_s2_upper.c"
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0x01               # one bit of one byte
+    victim.write_bytes(bytes(data))
+    stale = run_json("check", "--dir", str(copy), rc=1)
+    assert stale["status"] == "stale"
+    assert stale["stale_files"] == ["S2/regen_s2_upper.c"]
+    assert stale["differences"] == ["changed S2/regen_s2_upper.c"]
+
+
+def test_report_json(tmp_path):
+    out = tmp_path / "rep"
+    obj = run_json("report", "--out", str(out))
+    assert obj["command"] == "report"
+    assert_written(obj, out)
+    assert obj["figures"] == sorted(p.name for p in out.glob("*.png"))
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert [r["label"] for r in obj["metrics"]["bump"]] == [r["label"] for r in on_disk["bump"]]
+
+
+def test_can_demo_json(tmp_path):
+    from codegen.canbus import vcan
+
+    reason = vcan.unavailable_reason()
+    if reason:
+        pytest.fail(reason, pytrace=False)
+    out = tmp_path / "demo"
+    obj = run_json("can-demo", "--scheme", "S1", "--road", "bump", "--duration", "1.0", "--out", str(out))
+    assert obj["command"] == "can-demo"
+    assert_written(obj, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert obj["identical_to_quantised_sil"] is summary["identical_to_quantised_sil"] is True
+    assert obj["metrics"] == summary["metrics"]
+    assert {"build", "bus", "reference"} <= set(obj["timings_s"])
+
+
+def test_every_subcommand_has_json():
+    """No subcommand without --json (a new one must add it, and a test above)."""
+    import argparse
+
+    from codegen.cli import build_parser
+
+    def leaves(parser, prefix=""):
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            yield prefix, parser
+        for a in subs:
+            for name, p in a.choices.items():
+                yield from leaves(p, f"{prefix} {name}".strip())
+
+    names = []
+    for name, p in leaves(build_parser()):
+        names.append(name)
+        assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
+    tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
+              "can-demo"}
+    assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"
