@@ -16,8 +16,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
     p.add_argument("--upper", default="discrete", choices=("discrete", "continuous"), metavar="UPPER",
-                   help="upper controller: discrete (sampled, as the C runs) or continuous "
-                        "(default: %(default)s)")
+                   help="upper controller, one of %(choices)s: sampled as the C runs, or the "
+                        "continuous design (default: %(default)s)")
     add_choice(p, "--road", ROADS, "one of %(choices)s (default: %(default)s)", default="bump")
     add_choice(p, "--class", ISO_CLASSES, "ISO 8608 class, one of %(choices)s (default: road.iso_class, "
                                           "built in C)", dest="iso_class")
