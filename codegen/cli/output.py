@@ -61,6 +61,18 @@ def dumps(obj: Any) -> str:
     return json.dumps(obj, indent=2, allow_nan=False)
 
 
+def _columns(stream) -> int:
+    """Width of the terminal ``stream`` is on (COLUMNS wins; 0 if unknown)."""
+    try:
+        return int(os.environ["COLUMNS"])
+    except (KeyError, ValueError):
+        pass
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        return 0
+
+
 class _Ticker:
     """One status line on a terminal, ``\\r``-rewritten twice a second: phase and elapsed time."""
 
@@ -89,10 +101,9 @@ class _Ticker:
             if self.label is None:
                 return
             text = f"{self.prefix}: {self.label} ... {time.monotonic() - self.t0:.0f} s"
-            try:  # one terminal line, or the \r rewrite leaves a trail
-                text = text[:max(20, os.get_terminal_size(self.stream.fileno()).columns - 1)]
-            except (OSError, ValueError, AttributeError):
-                pass
+            cols = _columns(self.stream)
+            if cols > 20:  # one terminal line, or the \r rewrite leaves a trail
+                text = text[:cols - 1]
             pad = max(0, self.width - len(text))
             self.width = len(text)
             try:
