@@ -114,7 +114,9 @@ class DesignSettings:
     rho: float | None = field(default=None, metadata=_optnum(
         1e-9, 1e3, "m^2/s", doc="road energy int(w^2 dt); default: the bump's"))
     peak_form: str = field(default="per-channel", metadata=_choice("per-channel", "lumped"))
-    solver: str = field(default="clarabel", metadata=_choice("clarabel", "scs"))
+    solver: str = field(default="clarabel", metadata=_choice(
+        "clarabel", "scs", doc="LMI solver; scs (first order) fails the a-posteriori verification "
+                               "for S2 and S3 in every mode and S1 in paper mode: use clarabel"))
     lmi_margin: float = field(default=1e-7, metadata=_num(0.0, 1e-2, "-", doc="strictness of LMIs"))
     tie_break: float = field(default=1e-5, metadata=_num(0.0, 1.0, "-", doc="weight of the regularizer"))
     envelope_margin: float = field(default=0.98, metadata=_num(
