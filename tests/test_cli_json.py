@@ -105,6 +105,13 @@ def test_synth_json():
     assert obj["hinf_norm_verified"] <= obj["gamma"] * (1 + 1e-3)
 
 
+def test_synth_infeasible_json_then_one_line_error():
+    """An infeasible design: the solver's findings as one object on stdout, the error on stderr."""
+    obj = run_json("synth", "--scheme", "S1", "--mode", "rigorous", rc=2)
+    assert obj["feasible"] is False and obj["envelope"]["rho_max"] < obj["rho"]
+    assert obj["rho"] == pytest.approx(P.load(None).rho_bump)
+
+
 def test_simulate_json_and_csv_sha256(tmp_path):
     f = tmp_path / "s.csv"
     obj = run_json("simulate", "--scheme", "S1", "--duration", "0.5", "--csv", str(f), "--csv-every", "2")

@@ -86,8 +86,26 @@ def add_choice(p: argparse.ArgumentParser, flag: str, choices: Choices, help: st
     The explicit metavar keeps argparse from reading the choices while the parser is built.
     """
     kw = {"dest": dest} if dest else {}
-    p.add_argument(flag, choices=choices, default=default, required=required,
+    p.add_argument(flag, choices=choices, type=_checked(choices), default=default, required=required,
                    metavar=metavar or flag.lstrip("-").split("-")[0].upper(), help=help, **kw)
+
+
+def shown(value: str, limit: int = 60) -> str:
+    """``repr(value)``, shortened past ``limit`` characters: an error message stays one short line."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[:limit - 20]}...' ({len(value)} characters)"
+
+
+def _checked(choices: Choices):
+    """argparse ``type`` that refuses a value outside ``choices`` with a bounded message (argparse's
+    own "invalid choice" would echo a value of any length)."""
+    def check(text: str) -> str:
+        if text not in choices:
+            raise argparse.ArgumentTypeError(f"invalid choice: {shown(text)} (choose from "
+                                             f"{', '.join(map(repr, choices))})")
+        return text
+    check.__name__ = "choice"
+    return check
 
 
 def add_json_argument(p: argparse.ArgumentParser) -> None:
