@@ -121,8 +121,8 @@ def test_parser_builds_without_the_heavy_modules():
 
 
 def test_long_invalid_choice_is_not_echoed_whole(tmp_path):
-    value = "S" * 200_000
+    value = "S" * 100_000   # one argument may hold at most 128 kB
     r = subprocess.run([sys.executable, "-m", "codegen", "simulate", "--scheme", value], capture_output=True,
                        text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path, timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and len(r.stderr) < 300, r.stderr[:400]
-    assert "--scheme" in r.stderr and "200000 characters" in r.stderr and "'S1'" in r.stderr
+    assert "--scheme" in r.stderr and "100000 characters" in r.stderr and "'S1'" in r.stderr
