@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import add_json_argument
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -25,29 +26,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="render a fresh LMI synthesis instead of the packaged designs (output only: "
                         "later commands still use the packaged designs)")
     add_config_argument(p)
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
     from pathlib import Path
 
     from .. import params as P
     from ..emit import DEFAULT_SCHEMES, default_emissions, warnings
     from ..fsutil import check_output_dir
+    from .emit import emission_result
+    from .output import Run
 
+    run = Run("generate", getattr(args, "json", False))
     out = Path(args.out)
     for scheme in DEFAULT_SCHEMES:
         check_output_dir(out / scheme, "--out")
     params = P.load(args.config)
-    # everything is designed and verified before anything is written
-    emissions = default_emissions(params, resynthesize=bool(getattr(args, "resynthesize", False)))
+    with run.phase("build", "S1-S3: designs, discretization, verification and rendering"):
+        # everything is designed and verified before anything is written
+        emissions = default_emissions(params, resynthesize=bool(getattr(args, "resynthesize", False)))
+    lines, results = [], {}
     for scheme, em in emissions.items():
-        em.write(out / scheme, "--out")
+        with run.phase("write"):
+            em.write(out / scheme, "--out")
+        run.wrote_tree(out / scheme, em.files)
         for warn in warnings(em.manifest):
-            print(f"gen-controller: warning: {scheme}: {warn}", file=sys.stderr)
+            run.warn(f"{scheme}: {warn}")
         v = em.discrete.verification
         src = "packaged design" if "design_file" in em.discrete.design.solver else "synthesized"
-        print(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
-              f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
+        lines.append(f"{out / scheme}: {em.prefix} ({em.precision}, {src}), {len(em.files)} files, sampled max |z| "
+                     f"{v.max_abs_pole:.6f}, H-inf {v.hinf_norm:.5g} (continuous {v.hinf_norm_continuous:.5g})")
+        results[scheme] = emission_result(em)
+    run.finish({"out": str(out), "emissions": results}, "\n".join(lines))
     return 0
