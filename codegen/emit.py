@@ -1,8 +1,10 @@
 """Emission: render the C of a :class:`~codegen.discretize.DiscreteDesign` with the Jinja2 templates
-of ``templates/`` (the package ``codegen.templates``), add the build files and ``manifest.json``, and
-write the folder atomically.
+of ``templates/`` (the package ``codegen.templates``, through :mod:`codegen.templating`), add the
+build files and ``manifest.json``, and write the folder atomically.
 
-Entry point :func:`build` (Params + scheme + options -> :class:`Emission`). The same inputs give
+Entry points: :func:`build` (Params + scheme + options -> :class:`Emission`; the continuous design
+is :func:`codegen.designs.design_for`'s unless one is given) and :func:`emission` (a DiscreteDesign
+-> :class:`Emission`). The same inputs give
 byte-identical files: no timestamps, coefficients printed with a fixed format from matrices that
 were rounded to :data:`codegen.realize.SIGNIFICANT_DIGITS` digits, JSON with sorted keys, and the
 inputs identified by ``params.digest()``.
@@ -24,7 +26,6 @@ Makefile, CMakeLists.txt and the manifest around them.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import importlib
 import json
@@ -36,11 +37,12 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .designs import DEFAULT_SCHEMES, design_for
 from .errors import ConfigError
+from .templating import environment
 
 PRECISIONS = ("float", "double", "fixed16", "fixed32")
 TARGETS = ("host", "cortex-m4f", "cortex-m0")
-DEFAULT_SCHEMES = ("S1", "S2", "S3")
 GENERATOR = f"regen-suspension-codegen {__version__}"
 
 NOT_GUARANTEED = {
@@ -57,31 +59,7 @@ SAMPLING_NOTE = ("Sampling: the sampled loop was verified (stability, H-infinity
                  "with the plant discretized exactly; inter-sample behaviour beyond that is not.")
 
 
-# ---- templates ---------------------------------------------------------------------------------
-
-def template_dir() -> Path:
-    """The templates folder: the installed package ``codegen.templates`` or the source tree's
-    ``templates/`` (an editable install made before the package mapping existed)."""
-    try:
-        mod = importlib.import_module("codegen.templates")
-        for p in getattr(mod, "__path__", []):
-            if (Path(p) / "upper.c.j2").is_file():
-                return Path(p)
-    except ModuleNotFoundError:
-        pass
-    src = Path(__file__).resolve().parent.parent / "templates"
-    if (src / "upper.c.j2").is_file():
-        return src
-    raise FileNotFoundError("templates not found: neither the package codegen.templates nor ./templates "
-                            "holds upper.c.j2 (reinstall with `pip install -e .`)")
-
-
-def environment():
-    import jinja2
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                              undefined=jinja2.StrictUndefined, trim_blocks=False,
-                              keep_trailing_newline=True, autoescape=False)
-
+# ---- rendering --------------------------------------------------------------------------------
 
 def c_literal(x: float, precision: str) -> str:
     """A C floating literal that round-trips: float ``%.9g`` of the float32 value with ``f``, double
@@ -210,8 +188,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
     if precision not in ("float", "double"):
         raise ConfigError("--precision", precision, "render_float handles float or double")
     ctx = float_context(dd, precision, target)
-    env = environment()
-    env.filters["lit"] = ctx["lit"]
+    env = environment("c")
     p = ctx["prefix"]
     files = {}
     for tpl, name in (("README.md.j2", "README.md"), ("types.h.j2", f"{p}_types.h"), ("upper.h.j2", f"{p}_upper.h"),
@@ -224,7 +201,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
 
 def build_files(prefix: str, sources: list[str], h: dict) -> dict[str, bytes]:
     """Makefile and CMakeLists.txt building the static library ``lib<prefix>.a``."""
-    env = environment()
+    env = environment("c")
     ctx = {"prefix": prefix, "sources": sorted(sources), "h": h}
     return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
             "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode()}
@@ -372,7 +349,7 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
 
     Options override ``params.sampling``; errors name the CLI option (``--rate-upper`` ...).
     ``design``: a :class:`~codegen.synthesis.Design` to discretize instead of a fresh synthesis
-    (e.g. :func:`recorded_designs`); it must be for these params (without the overrides).
+    (e.g. :func:`codegen.designs.load_design`); it must be for these params (without the overrides).
     """
     from . import params as P
     from .discretize import METHODS, InputRanges, discretize
@@ -404,15 +381,14 @@ def discrete_design(params, scheme: str, *, mode: str | None = None, method: str
             raise
     if design is None:
         design = design_for(params, scheme, mode, design_envelope)
+    elif design.scheme != scheme:
+        raise ConfigError("--scheme", scheme, f"the design is for {design.scheme}")
     elif changes:
         design = replace(design, params=params)
     dd = discretize(design, realization=realization,
                     upper_field="--rate-upper" if rate_upper is not None else "sampling.rate_upper",
                     lower_field="--rate-lower" if rate_lower is not None else "sampling.rate_lower")
-    r = InputRanges.for_params(params)
-    ranges = InputRanges(stroke=_round(r.stroke), body_velocity=_round(r.body_velocity),
-                         current=_round(r.current))
-    return replace(dd, current_loop=_round_current_loop(dd.current_loop), ranges=ranges)
+    return _as_emitted(replace(dd, ranges=InputRanges.for_params(params)))
 
 
 def build(params, scheme: str, *, mode: str | None = None, method: str | None = None,
@@ -443,13 +419,46 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
     ConfigError : a bad option (one line naming it); VerificationError : a sampled design that is
         unstable or degraded beyond ``sampling.max_norm_degradation``; InfeasibleDesign.
     """
+    _check_output_kind(precision, target)
+    dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
+                         rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
+                         realization=realization, design_envelope=design_envelope, design=design)
+    return emission(dd, precision, target)
+
+
+def _check_output_kind(precision: str, target: str) -> None:
     if precision not in PRECISIONS:
         raise ConfigError("--precision", precision, "allowed one of " + ", ".join(PRECISIONS))
     if target not in TARGETS:
         raise ConfigError("--target", target, "allowed one of " + ", ".join(TARGETS))
-    dd = discrete_design(params, scheme, mode=mode, method=method, rate_upper=rate_upper,
-                         rate_lower=rate_lower, prewarp_hz=prewarp_hz, delay=delay,
-                         realization=realization, design_envelope=design_envelope, design=design)
+
+
+def _as_emitted(dd):
+    """The DiscreteDesign with the current-loop constants and input ranges as the C records them
+    (10 significant digits; idempotent)."""
+    r = dd.ranges
+    ranges = type(r)(stroke=_round(r.stroke), body_velocity=_round(r.body_velocity), current=_round(r.current))
+    return replace(dd, current_loop=_round_current_loop(dd.current_loop), ranges=ranges)
+
+
+def emission(dd, precision: str = "float", target: str = "host") -> Emission:
+    """Render a verified :class:`~codegen.discretize.DiscreteDesign` (e.g. of
+    :func:`codegen.discretize.discretize`) into an :class:`Emission`.
+
+    Parameters
+    ----------
+    dd : the sampled, realized and verified design; its ``design.params`` give the rates, limits and
+        sensor ranges. The current-loop constants and ranges are rendered to 10 significant digits.
+    precision : "float", "double", "fixed16" or "fixed32".
+    target : "host", "cortex-m4f" or "cortex-m0".
+
+    Returns
+    -------
+    Emission with ``files`` (relative path -> bytes) including ``manifest.json``.
+    """
+    _check_output_kind(precision, target)
+    dd = _as_emitted(dd)
+    scheme = dd.design.scheme
     extra: dict = {}
     if precision in ("float", "double"):
         files = render_float(dd, precision, target)
@@ -488,97 +497,20 @@ def params_digest(dd) -> str:
     return dd.design.params.digest()
 
 
-def _read_record(root: str | Path, scheme: str, digest: str):
-    """(controller, gamma) recorded in ``root/scheme/manifest.json`` for inputs ``digest`` (paper
-    mode, float), or None."""
-    from .synthesis import StateSpace
-    path = Path(root) / scheme / "manifest.json"
-    try:
-        m = json.loads(path.read_text())
-        if not (m.get("inputs_sha256") == digest and m.get("mode") == "paper"
-                and m.get("scheme") == scheme and m.get("precision") == "float"):
-            return None
-        k = m["controller"]
-        return StateSpace(*(np.array(k[n], float) for n in "ABCD")), float(m["gamma"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def recorded_designs(root: str | Path, params) -> dict:
-    """The designs recorded in ``root/S*/manifest.json`` that are valid for ``params``.
-
-    A manifest counts when it is this generator's, paper mode, float, and its ``inputs_sha256`` is
-    ``params.digest()``; its ``controller`` (10 significant digits) and ``gamma`` are verified again
-    (:func:`codegen.synthesis.from_controller`). Returns {scheme: Design}; schemes without a valid
-    record are left out (they are synthesized afresh).
-    """
-    from .synthesis import from_controller
-    out = {}
-    for scheme in DEFAULT_SCHEMES:
-        rec = _read_record(root, scheme, params.digest())
-        if rec is not None:
-            out[scheme] = from_controller(params, scheme, "paper", rec[0], rec[1], f"{scheme}/manifest.json")
-    return out
-
-
-def default_emissions(params=None, recorded: str | Path | None = None) -> dict[str, Emission]:
+def default_emissions(params=None, *, resynthesize: bool = False) -> dict[str, Emission]:
     """The designs of ``generated/``: S1, S2, S3 on ``params`` (default: the paper's), paper mode, float.
 
-    ``recorded``: a folder laid out like ``generated/``; the designs recorded there
-    (:func:`recorded_designs`) are rendered instead of synthesized afresh, so that the same
-    folder regenerates byte-identically on any machine (the LMI optimum's controller is not
-    unique to 10 digits across BLAS kernels and solver releases; its gamma is)."""
-    from . import params as P
-    params = params if params is not None else P.load(None)
-    designs = recorded_designs(recorded, params) if recorded is not None else {}
-    return {s: build(params, s, mode="paper", precision="float",
-                     design=designs.get(s) or recordable_design(params, s)) for s in DEFAULT_SCHEMES}
-
-
-RECORDED_ROOT = Path(__file__).resolve().parents[1] / "generated"   # the repository's generated/
-
-
-def _synthesis_key(params) -> str:
-    """Digest of the inputs the continuous design depends on (sampling, road and sensor ranges
-    do not enter the LMIs; the current loop is designed again for the caller's params)."""
-    from . import params as P
-    return replace(params, sampling=P.Sampling(), road=P.Road(), sensors=P.Sensors()).digest()
-
-
-@functools.lru_cache(maxsize=64)
-def design_for(params, scheme: str, mode: str | None = None, design_envelope: bool = False):
-    """The continuous design every command renders or simulates.
-
-    Paper mode: for the built-in default synthesis inputs, the design recorded in the repository's
-    ``generated/`` (verified again for ``params``), so that emit, simulate, report and the tests use
-    the same controllers on every machine; otherwise (or where no record exists, e.g. an installed
-    wheel) a fresh synthesis in the form the manifest records (:func:`recordable_design`: the
-    controller to 10 digits, verified again). Other modes: :func:`synthesize_cached`.
+    The controllers are :func:`codegen.designs.design_for`'s: the packaged designs for the built-in
+    synthesis inputs (byte-identical output on any machine), a fresh synthesis otherwise.
+    ``resynthesize``: solve the LMIs afresh even where a packaged design applies (the written
+    folder then shows what this machine's solver makes; nothing later reads it back).
     """
     from . import params as P
-    from .synthesis import from_controller, synthesize_cached
-    mode_ = mode or params.design.mode
-    if mode_ == "paper" and not design_envelope and scheme in DEFAULT_SCHEMES:
-        default = P.load(None)
-        if _synthesis_key(params) == _synthesis_key(default):
-            rec = _read_record(RECORDED_ROOT, scheme, default.digest())
-            if rec is not None:
-                return from_controller(params, scheme, "paper", rec[0], rec[1],
-                                       f"generated/{scheme}/manifest.json")
-    if mode_ == "paper" and not design_envelope:
-        return recordable_design(params, scheme)
-    return synthesize_cached(params, scheme, mode, design_envelope)
-
-
-def recordable_design(params, scheme: str):
-    """A fresh paper-mode synthesis as the manifest records it: controller to 10 significant
-    digits, gamma to 6, verified again. Rendering from it makes a written folder a fixed point:
-    its manifest holds exactly the design its code was rendered from."""
-    from .synthesis import StateSpace, from_controller, synthesize_cached
-    d = synthesize_cached(params, scheme, "paper")
-    ctrl = StateSpace(*(np.array(_mat(getattr(d.controller, n))) for n in "ABCD"))
-    return from_controller(params, scheme, "paper", ctrl, _round(d.gamma, 6), "a fresh synthesis",
-                           solver={**d.solver, "name": d.solver.get("name", "synthesized")})
+    from .synthesis import synthesize_cached
+    params = params if params is not None else P.load(None)
+    return {s: build(params, s, mode="paper", precision="float",
+                     design=synthesize_cached(params, s, "paper") if resynthesize else None)
+            for s in DEFAULT_SCHEMES}
 
 
 def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:

@@ -282,6 +282,16 @@ CASES = [
     ("speed-inf", SIM + ["--speed", "inf"], None, "--speed", None),
     ("scheme-long-garbage", ["simulate", "--scheme", "S" * 5000], None, "--scheme", None),
     ("check-dir-name-too-long", ["check", "--dir", LONG_NAME], None, "--dir", None),
+    ("check-dir-missing", ["check", "--dir", "/nonexistent"], None, "--dir", None),
+    ("argparse-many-unknown-arguments", ["emit", "--scheme", "S1", "--out", "o", *["x" * 60] * 200], None,
+     "unrecognized arguments", None),
+    # ---- design files and --save (written by synth --save) ---------------------------------------
+    ("design-dev-zero", ["emit", "--out", "prev", "--design", "/dev/zero"], None, "--design", None),
+    ("design-fifo", ["emit", "--out", "prev", "--design", "d.fifo"], _fifo("d.fifo"), "--design", None),
+    ("design-name-too-long", ["emit", "--out", "prev", "--design", LONG_NAME], None, "--design", None),
+    ("save-name-too-long", ["synth", "--scheme", "S1", "--save", LONG_NAME], None, "--save", None),
+    ("save-dev-null", ["synth", "--scheme", "S1", "--save", "/dev/null"], None, "--save", None),
+    ("save-symlink", ["synth", "--scheme", "S1", "--save", "lk"], _link("lk", "precious.txt"), "--save", None),
 ]
 
 
@@ -421,8 +431,10 @@ def test_defect_8_sigkill_between_two_renames_restores_the_old_output(workdir):
     proc.wait(timeout=30)
     assert not (workdir / "prev").exists()
     assert any(s.startswith(".prev.old.") for s in _strays(workdir))
-    r = run(["emit", "--scheme", "S1", "--out", "prev", "--precision", "fixed8"], workdir)
-    assert r.returncode == 2 and "restored" in r.stderr and "--precision" in r.stderr.splitlines()[-1]
+    cfg = _config(workdir, "[sensors]\nstroke_range = 0.0001\n")  # refused after the output check
+    r = run(["emit", "--scheme", "S1", "--out", "prev", "--config", cfg], workdir)
+    assert r.returncode == 2 and "restored" in r.stderr
+    assert "sensors.stroke_range" in r.stderr.splitlines()[-1]
     assert snapshot(workdir / "prev") == old and _strays(workdir) == []
 
 
@@ -449,7 +461,8 @@ def test_defect_13_sensor_range_below_limits(workdir):
 
 
 def test_defect_14_empty_solver_refused(workdir):
-    assert_one_line_error(run(["synth", "--scheme", "S1", "--solver", ""], workdir), "--solver = ''")
+    line = assert_one_line_error(run(["synth", "--scheme", "S1", "--solver", ""], workdir), "--solver")
+    assert "''" in line and "clarabel" in line
 
 
 def test_defect_15_duration_and_seed(workdir):

@@ -22,11 +22,20 @@ COMMANDS = {
     "emit": "emit",
     "check": "check",
     "can-demo": "can_demo",
+    "config": "config",
 }
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2 (argparse's own code)
+        import re
+
+        from ..errors import SHOW_CHARS
+        # argparse echoes a value whole ("invalid choice: 'xxx...'"): cut each quoted one, then the line
+        message = re.sub(r"'([^'\n]{%d})[^'\n]+'" % SHOW_CHARS, r"'\1...'", message)
+        message = " ".join(message.split())
+        if len(message) > 400:
+            message = message[:400] + "..."
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
