@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import reprlib
 
-SHOW_CHARS = 80  # longest echo of a user's value in a message, in characters
+SHOW_CHARS = 200  # longest echo of a user's value in a message, in characters (a long path fits)
 
 _repr = reprlib.Repr()
 _repr.maxstring = SHOW_CHARS
 _repr.maxother = SHOW_CHARS
-_repr.maxlong = 40
+_repr.maxlong = 60
 _repr.maxlevel = 2
 for _attr in ("maxdict", "maxlist", "maxtuple", "maxset", "maxfrozenset", "maxdeque", "maxarray"):
     setattr(_repr, _attr, 4)
@@ -30,7 +30,7 @@ def show(value: object) -> str:
         text = f"<{type(value).__name__}>"
     text = text.replace("\n", "\\n").replace("\r", "\\r")
     if len(text) > SHOW_CHARS + 5:
-        text = text[:SHOW_CHARS] + "..."
+        text = text[:SHOW_CHARS] + "..."  # reprlib's cut of a long str or number is already shorter
     return text
 
 

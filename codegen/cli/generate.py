@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .. import params as P
-    from ..fsutil import atomic_write_tree, check_output_dir
+    from ..fsutil import STAMP, atomic_write_tree, check_output_dir
     from .output import Run
 
     run = Run("generate", getattr(args, "json", False))
@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     lines, results = [], {}
     with run.phase("write"):
         atomic_write_tree(out, tree_files(emissions), "--out", kind="generate")  # S1-S3 in one step
+    run.wrote(out / STAMP)
     for scheme, em in emissions.items():
         run.wrote_tree(out / scheme, em.files)
         for warn in warnings(em.manifest):

@@ -188,7 +188,10 @@ class Run:
             self.written.append({"path": str(p), "bytes": p.stat().st_size, "sha256": sha256_file(p)})
 
     def wrote_tree(self, root: str | Path, names) -> None:
-        """Record the files ``names`` (relative paths) of a folder written as a whole."""
+        """Record the files ``names`` (relative paths) of a folder written as a whole, and the
+        ownership stamp the writer adds to it (:data:`codegen.fsutil.STAMP`)."""
+        from ..fsutil import STAMP
+        names = set(names) | ({STAMP} if (Path(root) / STAMP).is_file() else set())
         self.wrote(*(Path(root) / n for n in sorted(names)))
 
     def close(self) -> None:
