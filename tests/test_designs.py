@@ -188,6 +188,8 @@ def test_synth_save_then_emit_and_simulate_with_the_file(tmp_path, capsys):
     m1 = json.loads(capsys.readouterr().out)
     assert main(["simulate", "--scheme", "S1", "--mode", "hinf", "--json", "--duration", "0.5"]) == 0
     m2 = json.loads(capsys.readouterr().out)
+    for m in (m1, m2):  # wall-clock timings differ between runs; every result field must not
+        m.pop("timings_s")
     assert m1 == m2 and m1["mode"] == "hinf"
 
 

@@ -11,7 +11,7 @@ from .options import add_json_argument
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="paper-reproduction report: report.md, PNG figures, metrics.json")
     add_config_argument(p)
-    p.add_argument("--design", metavar="FILE", action="append", default=[],
+    p.add_argument("--design", metavar="FILE", action="append",
                    help="design file (synth --save) replacing the default design of its scheme and mode "
                         "(repeatable, one per scheme and mode)")
     p.add_argument("--out", default="report", metavar="DIR", help="output directory (default ./report)")
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     run = Run("report", args.json)
     prm = P.load(args.config)
     with run.phase("load", "design files, verified again"):
-        designs = [load_design(f, prm) for f in args.design]
+        designs = [load_design(f, prm) for f in args.design or []]
     with run.phase("report", show=False):  # each simulation draws its own progress bar
         files = write_report(prm, args.out, designs=designs)
     run.wrote_tree(args.out, files)
