@@ -198,8 +198,9 @@ def test_generate_json(tmp_path):
     obj = run_json("generate", "--out", "gen", cwd=tmp_path)
     assert obj["command"] == "generate" and set(obj["emissions"]) == {"S1", "S2", "S3"}
     got = assert_written(obj, tmp_path / "gen", cwd=tmp_path)
-    assert len(got) == sum(len(json.loads((tmp_path / "gen" / s / "manifest.json").read_text())["files"]) + 1
-                           for s in ("S1", "S2", "S3"))
+    # each scheme's files, its manifest and its ownership stamp, and the stamp of the whole tree
+    assert len(got) == 1 + sum(len(json.loads((tmp_path / "gen" / s / "manifest.json").read_text())["files"]) + 2
+                               for s in ("S1", "S2", "S3"))
 
 
 def test_check_json_reports_real_staleness(tmp_path):
