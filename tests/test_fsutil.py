@@ -146,3 +146,42 @@ def test_lock_is_reentrant_within_a_process(tmp_path):
     with fsutil._parent_lock(tmp_path):
         atomic_write_tree(tmp_path / "o", {"a": b"1"})   # takes the same lock again: must not block
     assert (tmp_path / "o" / "a").read_bytes() == b"1"
+
+
+@pytest.mark.parametrize("no_exchange", [False, True], ids=["exchange", "two-renames"])
+def test_sigkill_at_random_instants_never_loses_or_mixes(tmp_path, monkeypatch, no_exchange):
+    """A writer replacing a 40-file tree in a loop is SIGKILLed at random instants (seeded): after
+    the next run's recovery the folder is always one complete version, and no stray is left."""
+    import random
+    import signal
+    import time
+    if no_exchange:
+        monkeypatch.setenv("_GEN_CONTROLLER_NO_EXCHANGE", "1")
+    out = tmp_path / "out"
+
+    def tree(version: int) -> dict:
+        return {f"f{i:02d}.c": f"version {version}\n".encode() * 50 for i in range(40)}
+
+    atomic_write_tree(out, tree(0))
+    rng = random.Random(12)
+    seen = set()
+    for trial in range(25):
+        pid = os.fork()
+        if pid == 0:  # the writer: never returns
+            try:
+                v = 1000 * (trial + 1)
+                while True:
+                    v += 1
+                    atomic_write_tree(out, tree(v))
+            finally:
+                os._exit(0)
+        time.sleep(rng.uniform(0.0, 0.03))
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        recover(out)
+        files = _tree(out)
+        versions = {data for name, data in files.items() if name != STAMP}
+        assert len(versions) == 1 and len(files) == 41, f"trial {trial}: mixed or incomplete: {len(files)} files"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["out"], f"trial {trial}: strays left"
+        seen.add(versions.pop())
+    assert len(seen) > 5  # the kills did land at different points of the loop
