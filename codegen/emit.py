@@ -100,6 +100,22 @@ def c_literal(x: float, precision: str) -> str:
     return s + ("f" if precision == "float" else "")
 
 
+def real_bits(precision: str) -> dict:
+    """The unsigned integer type of a float/double's IEEE-754 bits for the input checks: ``type``,
+    ``mag_mask`` (all but the sign), ``exp_ones`` (+Inf) as C literals, and ``of(x)``: the
+    magnitude bits of the literal ``c_literal(x)`` (what the compiler makes of it; the float
+    literal is the float32 value to 9 digits, which round-trips)."""
+    if precision == "float":
+        def of(x: float) -> str:
+            return f"0x{int(np.float32(abs(float(x))).view(np.uint32)):08X}u"
+        return {"type": "uint32_t", "mag_mask": "0x7FFFFFFFu", "exp_ones": "0x7F800000u", "of": of}
+
+    def of64(x: float) -> str:
+        return f"UINT64_C(0x{int(np.float64(abs(float(x))).view(np.uint64)):016X})"
+    return {"type": "uint64_t", "mag_mask": "UINT64_C(0x7FFFFFFFFFFFFFFF)",
+            "exp_ones": "UINT64_C(0x7FF0000000000000)", "of": of64}
+
+
 def _dot(terms: list[tuple[str, float]]) -> str:
     """'a * x + b * y' over the non-zero coefficients (structural zeros of the realization skipped)."""
     parts = [f"{c} * {v}" for c, v, k in terms if k != 0.0]
@@ -154,6 +170,9 @@ def float_context(dd, precision: str, target: str) -> dict:
     zero = lit(0.0)
     nk = dd.nk
     Ad, Bd, Cd, Dd = (np.asarray(m, float) for m in (dd.Ad, dd.Bd, dd.Cd, dd.Dd))
+    # 1/phi folded into the output row at generation: the step yields i_ref (A) directly, with
+    # no run-time division (a VDIV is ~14 cycles on the M4F)
+    Cd, Dd = Cd / dd.phi, Dd / dd.phi
     y = ("stroke", "body_velocity")
     out_terms = [(f"CD[{j}]", f"x{j}", Cd[0, j]) for j in range(nk)]
     out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
@@ -202,6 +221,7 @@ def float_context(dd, precision: str, target: str) -> dict:
         "velocity_range": dd.ranges.body_velocity, "current_range": dd.ranges.current,
         "k1": float(cl.Kd[0]), "k2": float(cl.Kd[1]), "ts_lower": float(cl.ts), "u_max": float(cl.u_max),
         "kaw": float(cl.kaw_d), "anti_windup": cl.anti_windup, "ratio": dd.ratio,
+        "uses_fma": use_fma, "bits": real_bits(precision),
     }
 
 
