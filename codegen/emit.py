@@ -242,12 +242,22 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
     return files
 
 
-def build_files(prefix: str, sources: list[str], h: dict) -> dict[str, bytes]:
-    """Makefile and CMakeLists.txt building the static library ``lib<prefix>.a``."""
+def build_files(prefix: str, sources: list[str], h: dict, headers: list[str] = (),
+                uses_libm: bool = False) -> dict[str, bytes]:
+    """Makefile, CMakeLists.txt and ``cmake/<prefix>Config.cmake.in`` building (and, with CMake,
+    installing and exporting as ``<prefix>::<prefix>``) the static library ``lib<prefix>.a``."""
+    from . import __version__
+    from .cflags import STRICT
     env = environment()
-    ctx = {"prefix": prefix, "sources": sorted(sources), "h": h}
+    srcs = sorted(sources)
+    ctx = {"prefix": prefix, "PREFIX": prefix.upper(), "sources": srcs, "h": h,
+           "core_sources": [c for c in srcs if not c.endswith("_si.c")],
+           "si_sources": [c for c in srcs if c.endswith("_si.c")], "headers": sorted(headers),
+           "uses_libm": uses_libm, "version": __version__,
+           "warn_flags": [f for f in STRICT if not f.startswith("-std=")]}
     return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
-            "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode()}
+            "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode(),
+            f"cmake/{prefix}Config.cmake.in": env.get_template("Config.cmake.in.j2").render(**ctx).encode()}
 
 
 _PROTO = re.compile(r"^([A-Za-z_][\w ]*?[\w*]+)\s+\**(\w+)\(([^)]*)\);\s*$", re.M)
@@ -487,7 +497,9 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
             extra["fixedpoint"] = json.loads(files[name])
     ctx_h = {"generator": GENERATOR, "digest": params_digest(dd)}
     sources = [n for n in files if n.endswith(".c") and "/" not in n]
-    files.update(build_files(prefix, sources, ctx_h))
+    headers = [n for n in files if n.endswith(".h") and "/" not in n]
+    uses_libm = any(b"#include <math.h>" in files[n] for n in sources)
+    files.update(build_files(prefix, sources, ctx_h, headers, uses_libm))
     if target != "host":
         try:
             tg = importlib.import_module("codegen.targets")
@@ -495,7 +507,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
             if exc.name != "codegen.targets":
                 raise
             raise ConfigError("--target", target, "Cortex-M target support not installed") from None
-        files.update(tg.build_files(target, dict(files)))
+        files.update(tg.build_files(target, dict(files), prefix))
         report = files.get(f"{target}_build.json")
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)

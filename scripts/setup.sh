@@ -4,7 +4,7 @@
 # kmod and can-utils (vcan scenarios). Python packages: the project with its test extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-APT_PKGS="gcc clang libclang-rt-dev make cmake valgrind gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm user-mode-linux kmod can-utils iproute2"
+APT_PKGS="gcc g++ clang libclang-rt-dev make cmake valgrind gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm user-mode-linux kmod can-utils iproute2"
 missing=""
 for p in $APT_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
 if [ -n "$missing" ]; then

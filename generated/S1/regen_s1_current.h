@@ -25,6 +25,10 @@
 
 #include "regen_s1_types.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* Instance: owned by the caller. */
 typedef struct {
     regen_s1_real sigma; /* integral of the current error i_meas - i_ref (A s) */
@@ -36,7 +40,13 @@ typedef struct {
 void regen_s1_current_init(regen_s1_current_instance *s);
 /* Reset the integral state and clear the fault flags. */
 void regen_s1_current_reset(regen_s1_current_instance *s);
-/* One sample: current reference and measured current (A) -> terminal voltage (V), within +/- 48 V. */
+/* One sample: current reference and measured current (A) -> terminal voltage (V), within +/- 48 V.
+ * A NaN or infinite input returns 0 V with status NONFINITE, a measured current beyond its
+ * plausibility range 0 V with status RANGE; the integral is then held. */
 regen_s1_real regen_s1_current_step(regen_s1_current_instance *s, regen_s1_real i_ref, regen_s1_real i_meas);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* REGEN_S1_CURRENT_H */

@@ -23,13 +23,23 @@
 #ifndef REGEN_S1_TYPES_H
 #define REGEN_S1_TYPES_H
 
-/* Arithmetic type of every block (float). Do not compile with -ffast-math: the fault logic
- * relies on IEEE comparisons with NaN. */
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Arithmetic type of every block (float). The input checks test the IEEE-754 bits as
+ * integers, so a NaN or infinite input gives the safe output and status NONFINITE with
+ * -ffast-math as well; -ffast-math may still reorder the sums (results then differ from the
+ * reference model in the last bits). */
 typedef float regen_s1_real;
 
 /* Status bits of a step (member `status`: last step; `faults`: OR since the last reset). */
 #define REGEN_S1_STATUS_NONFINITE 1u  /* an input was NaN or infinite: safe output, state held */
 #define REGEN_S1_STATUS_RANGE     2u  /* an input was outside its plausibility range: safe output, state held */
 #define REGEN_S1_STATUS_SATURATED 4u  /* the output was limited (current limit or supply voltage) */
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* REGEN_S1_TYPES_H */

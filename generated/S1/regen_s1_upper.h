@@ -25,6 +25,10 @@
 
 #include "regen_s1_types.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* Number of controller states (modal realization). */
 #define REGEN_S1_UPPER_NSTATES 4
 
@@ -39,7 +43,13 @@ typedef struct {
 void regen_s1_upper_init(regen_s1_upper_instance *s);
 /* Reset the state and clear the fault flags. */
 void regen_s1_upper_reset(regen_s1_upper_instance *s);
-/* One sample: stroke (m) and body velocity (m/s) -> current reference (A), limited to +/- 11.1111 A. */
+/* One sample: stroke (m) and body velocity (m/s) -> current reference (A), limited to +/- 11.1111 A
+ * (status SATURATED). A NaN or infinite input returns 0 A with status NONFINITE, an input beyond
+ * its plausibility range 0 A with status RANGE; the state is then held. */
 regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stroke, regen_s1_real body_velocity);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* REGEN_S1_UPPER_H */

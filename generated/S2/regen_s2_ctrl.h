@@ -27,6 +27,10 @@
 #include "regen_s2_upper.h"
 #include "regen_s2_current.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* Current-loop samples per upper-controller sample. */
 #define REGEN_S2_CTRL_RATIO 10u
 
@@ -44,5 +48,9 @@ void regen_s2_ctrl_init(regen_s2_ctrl_instance *s);
 void regen_s2_ctrl_reset(regen_s2_ctrl_instance *s);
 /* One current-loop sample: stroke (m), body velocity (m/s), measured current (A) -> terminal voltage (V). */
 regen_s2_real regen_s2_ctrl_step(regen_s2_ctrl_instance *s, regen_s2_real stroke, regen_s2_real body_velocity, regen_s2_real i_meas);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* REGEN_S2_CTRL_H */

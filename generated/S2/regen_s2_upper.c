@@ -20,13 +20,15 @@
  * Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) with the
  * plant discretized exactly; inter-sample behaviour beyond that is not.
  */
-#include <math.h>
+
+#include <stdint.h>
 
 #include "regen_s2_upper.h"
 
 /*
- * xi[k+1] = AD xi[k] + BD y[k],  u[k] = CD xi[k] + DD y[k]   (modal realization)
- * y = [stroke (m), body velocity (m/s)], u = actuator force (N); i_ref = u / PHI, limited to
+ * xi[k+1] = AD xi[k] + BD y[k],  i_ref[k] = CD xi[k] + DD y[k]   (modal realization)
+ * y = [stroke (m), body velocity (m/s)]; CD and DD are the force row of the design divided by
+ * phi = 90 N/A at generation, so i_ref (A) needs no run-time division. It is limited to
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
  * realization are not computed.
  */
@@ -42,13 +44,32 @@ static const regen_s2_real BD[4][2] = {
     { -1.27938068f, -0.0672013089f },
     { 1.08022928f, 0.323162824f }
 };
-static const regen_s2_real CD[4] = { 30.9005146f, 0.0f, 1.67198408f, 0.0f };
-static const regen_s2_real DD[2] = { -16815.8828f, -52.9290504f };
+static const regen_s2_real CD[4] = { 0.343339056f, 0.0f, 0.0185776018f, 0.0f };
+static const regen_s2_real DD[2] = { -186.84314f, -0.588100553f };
 
-#define PHI          90.0f  /* N/A: force per armature current */
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
-#define STROKE_RANGE 0.159999996f  /* m: plausibility limit of the stroke sensor */
-#define VEL_RANGE    5.0f  /* m/s: plausibility limit of the body velocity */
+#define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
+#define VEL_RANGE_BITS    0x40A00000u  /* 5.0f m/s: plausibility limit of the body velocity */
+
+/*
+ * Input checks on the IEEE-754 bits as integers: for a finite limit L >= 0,
+ * |x| <= L  <=>  (bits of x without the sign) <= (bits of L), and NaN and +/-Inf (exponent all
+ * ones) lie above every finite magnitude. Integer tests keep their meaning under -ffast-math,
+ * which lets the compiler assume that no comparison ever sees a NaN or an infinity.
+ */
+typedef union {
+    regen_s2_real value;
+    uint32_t bits;
+} real_bits;
+
+#define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
+
+static uint32_t magnitude_bits(regen_s2_real x)
+{
+    real_bits r;
+    r.value = x;
+    return r.bits & 0x7FFFFFFFu;
+}
 
 void regen_s2_upper_init(regen_s2_upper_instance *s)
 {
@@ -71,26 +92,25 @@ regen_s2_real regen_s2_upper_step(regen_s2_upper_instance *s, regen_s2_real stro
     const regen_s2_real x1 = s->xi[1];
     const regen_s2_real x2 = s->xi[2];
     const regen_s2_real x3 = s->xi[3];
-    regen_s2_real u;
+    const uint32_t stroke_mag = magnitude_bits(stroke);
+    const uint32_t velocity_mag = magnitude_bits(body_velocity);
     regen_s2_real i_ref;
 
-    /* One comparison chain rejects NaN (every comparison with NaN is false), +/-Inf and
-     * implausible values; the state is left as it was and the output is the safe 0 A. */
-    if (!(stroke >= -STROKE_RANGE && stroke <= STROKE_RANGE &&
-          body_velocity >= -VEL_RANGE && body_velocity <= VEL_RANGE)) {
-        s->status = (isfinite(stroke) && isfinite(body_velocity)) ? REGEN_S2_STATUS_RANGE
-                                                                  : REGEN_S2_STATUS_NONFINITE;
+    /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
+     * was and the output is the safe 0 A. */
+    if (stroke_mag > STROKE_RANGE_BITS || velocity_mag > VEL_RANGE_BITS) {
+        s->status = (stroke_mag >= EXPONENT_ONES || velocity_mag >= EXPONENT_ONES)
+                        ? REGEN_S2_STATUS_NONFINITE : REGEN_S2_STATUS_RANGE;
         s->faults |= s->status;
         return 0.0f;
     }
 
-    u = CD[0] * x0 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
+    i_ref = CD[0] * x0 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
     s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
     s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][0] * x0 + AD[1][1] * x1;
     s->xi[2] = BD[2][0] * stroke + BD[2][1] * body_velocity + AD[2][2] * x2 + AD[2][3] * x3;
     s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
 
-    i_ref = u / PHI;
     s->status = 0u;
     if (i_ref > I_MAX) {
         i_ref = I_MAX;

@@ -20,7 +20,8 @@
  * Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) with the
  * plant discretized exactly; inter-sample behaviour beyond that is not.
  */
-#include <math.h>
+
+#include <stdint.h>
 
 #include "regen_s3_current.h"
 
@@ -36,8 +37,28 @@
 #define TS       9.99999975e-05f  /* s */
 #define U_MAX    48.0f  /* V: supply voltage */
 #define I_MAX    11.1111107f  /* A: reference limit (umax / phi) */
-#define I_RANGE  312.316498f  /* A: plausibility limit of the current sensor */
+#define I_RANGE_BITS 0x439C2883u  /* 312.316498f A: plausibility limit of the current sensor */
 #define KAW      0.00384751102f  /* A/V: back-calculation gain */
+
+/*
+ * Input checks on the IEEE-754 bits as integers: for a finite limit L >= 0,
+ * |x| <= L  <=>  (bits of x without the sign) <= (bits of L), and NaN and +/-Inf (exponent all
+ * ones) lie above every finite magnitude. Integer tests keep their meaning under -ffast-math,
+ * which lets the compiler assume that no comparison ever sees a NaN or an infinity.
+ */
+typedef union {
+    regen_s3_real value;
+    uint32_t bits;
+} real_bits;
+
+#define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
+
+static uint32_t magnitude_bits(regen_s3_real x)
+{
+    real_bits r;
+    r.value = x;
+    return r.bits & 0x7FFFFFFFu;
+}
 
 void regen_s3_current_init(regen_s3_current_instance *s)
 {
@@ -53,14 +74,17 @@ void regen_s3_current_reset(regen_s3_current_instance *s)
 
 regen_s3_real regen_s3_current_step(regen_s3_current_instance *s, regen_s3_real i_ref, regen_s3_real i_meas)
 {
+    const uint32_t i_ref_mag = magnitude_bits(i_ref);
+    const uint32_t i_meas_mag = magnitude_bits(i_meas);
     regen_s3_real u_unsat;
     regen_s3_real u;
     regen_s3_real e;
 
-    /* NaN/Inf inputs or an implausible measurement: safe 0 V, integral held. */
-    if (!(isfinite(i_ref) && i_meas >= -I_RANGE && i_meas <= I_RANGE)) {
-        s->status = (isfinite(i_ref) && isfinite(i_meas)) ? REGEN_S3_STATUS_RANGE
-                                                          : REGEN_S3_STATUS_NONFINITE;
+    /* NaN/Inf inputs or an implausible measurement (integer tests of the bits): safe 0 V,
+     * integral held. */
+    if (i_ref_mag >= EXPONENT_ONES || i_meas_mag > I_RANGE_BITS) {
+        s->status = (i_ref_mag >= EXPONENT_ONES || i_meas_mag >= EXPONENT_ONES)
+                        ? REGEN_S3_STATUS_NONFINITE : REGEN_S3_STATUS_RANGE;
         s->faults |= s->status;
         return 0.0f;
     }

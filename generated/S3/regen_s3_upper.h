@@ -25,6 +25,10 @@
 
 #include "regen_s3_types.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* Number of controller states (modal realization). */
 #define REGEN_S3_UPPER_NSTATES 4
 
@@ -39,7 +43,13 @@ typedef struct {
 void regen_s3_upper_init(regen_s3_upper_instance *s);
 /* Reset the state and clear the fault flags. */
 void regen_s3_upper_reset(regen_s3_upper_instance *s);
-/* One sample: stroke (m) and body velocity (m/s) -> current reference (A), limited to +/- 11.1111 A. */
+/* One sample: stroke (m) and body velocity (m/s) -> current reference (A), limited to +/- 11.1111 A
+ * (status SATURATED). A NaN or infinite input returns 0 A with status NONFINITE, an input beyond
+ * its plausibility range 0 A with status RANGE; the state is then held. */
 regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stroke, regen_s3_real body_velocity);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* REGEN_S3_UPPER_H */
