@@ -49,13 +49,13 @@
 typedef union {
     regen_s1_real value;
     uint32_t bits;
-} real_bits;
+} current_real_bits;
 
 #define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
 
-static uint32_t magnitude_bits(regen_s1_real x)
+static uint32_t current_magnitude_bits(regen_s1_real x)
 {
-    real_bits r;
+    current_real_bits r;
     r.value = x;
     return r.bits & 0x7FFFFFFFu;
 }
@@ -74,8 +74,8 @@ void regen_s1_current_reset(regen_s1_current_instance *s)
 
 regen_s1_real regen_s1_current_step(regen_s1_current_instance *s, regen_s1_real i_ref, regen_s1_real i_meas)
 {
-    const uint32_t i_ref_mag = magnitude_bits(i_ref);
-    const uint32_t i_meas_mag = magnitude_bits(i_meas);
+    const uint32_t i_ref_mag = current_magnitude_bits(i_ref);
+    const uint32_t i_meas_mag = current_magnitude_bits(i_meas);
     regen_s1_real u_unsat;
     regen_s1_real u;
     regen_s1_real e;

@@ -28,7 +28,7 @@
 /*
  * xi[k+1] = AD xi[k] + BD y[k],  i_ref[k] = CD xi[k] + DD y[k]   (modal realization)
  * y = [stroke (m), body velocity (m/s)]; CD and DD are the force row of the design divided by
- * phi = 90 N/A at generation, so i_ref (A) needs no run-time division. It is limited to
+ * phi = 90 N/A at generation, so the step gives i_ref (A) without a division. It is limited to
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
  * realization are not computed.
  */
@@ -60,13 +60,13 @@ static const regen_s1_real DD[2] = { -172.626572f, -4.73164701f };
 typedef union {
     regen_s1_real value;
     uint32_t bits;
-} real_bits;
+} upper_real_bits;
 
 #define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
 
-static uint32_t magnitude_bits(regen_s1_real x)
+static uint32_t upper_magnitude_bits(regen_s1_real x)
 {
-    real_bits r;
+    upper_real_bits r;
     r.value = x;
     return r.bits & 0x7FFFFFFFu;
 }
@@ -92,8 +92,8 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
     const regen_s1_real x1 = s->xi[1];
     const regen_s1_real x2 = s->xi[2];
     const regen_s1_real x3 = s->xi[3];
-    const uint32_t stroke_mag = magnitude_bits(stroke);
-    const uint32_t velocity_mag = magnitude_bits(body_velocity);
+    const uint32_t stroke_mag = upper_magnitude_bits(stroke);
+    const uint32_t velocity_mag = upper_magnitude_bits(body_velocity);
     regen_s1_real i_ref;
 
     /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
