@@ -244,7 +244,7 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
 
 def build_files(prefix: str, sources: list[str], h: dict, headers: list[str] = (),
                 uses_libm: bool = False) -> dict[str, bytes]:
-    """Makefile, CMakeLists.txt and ``cmake/<prefix>Config.cmake.in`` building (and, with CMake,
+    """Makefile, CMakeLists.txt and ``<prefix>Config.cmake.in`` building (and, with CMake,
     installing and exporting as ``<prefix>::<prefix>``) the static library ``lib<prefix>.a``."""
     from . import __version__
     from .cflags import STRICT
@@ -257,7 +257,7 @@ def build_files(prefix: str, sources: list[str], h: dict, headers: list[str] = (
            "warn_flags": [f for f in STRICT if not f.startswith("-std=")]}
     return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
             "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode(),
-            f"cmake/{prefix}Config.cmake.in": env.get_template("Config.cmake.in.j2").render(**ctx).encode()}
+            f"{prefix}Config.cmake.in": env.get_template("Config.cmake.in.j2").render(**ctx).encode()}
 
 
 _PROTO = re.compile(r"^([A-Za-z_][\w ]*?[\w*]+)\s+\**(\w+)\(([^)]*)\);\s*$", re.M)

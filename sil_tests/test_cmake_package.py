@@ -238,7 +238,7 @@ def test_toolchain_file_builds_like_the_makefile(tmp_path, target, precision):
     em = build(P.load(None), "S1", precision=precision, target=target)
     p = em.prefix
     src = _write(em, tmp_path / "src")
-    tc = src / "cmake" / f"arm-none-eabi-{target}.cmake"
+    tc = src / f"arm-none-eabi-{target}.cmake"
     assert tc.is_file()
     b = tmp_path / "build"
     _run([cmake, "-S", src, "-B", b, f"-DCMAKE_TOOLCHAIN_FILE={tc}", "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"])

@@ -20,7 +20,6 @@
  * Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) with the
  * plant discretized exactly; inter-sample behaviour beyond that is not.
  */
-
 #include <stdint.h>
 
 #include "regen_s2_upper.h"
