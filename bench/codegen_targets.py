@@ -12,8 +12,8 @@ host column is valgrind callgrind's Ir per step of the host emission, measured t
 Printed next to each count: the number of multiply-accumulates of the upper step (non-zero
 coefficients), instructions per MAC, the ratio to the M4F float upper step of the same run, the
 code size (text/data/bss of the controller objects) and the state size of both instances, and the
-targets of issue 5: M4F float upper <= 4 instructions per MAC; M0 fixed32 upper <= 1 200, fixed16
-<= 400; both loops on the M0 in fixed point <= 2 KiB text and <= 128 B state.
+targets of issue 5 (the M4F one tightened by issue 13): M4F float upper <= 3.5 instructions per
+MAC; M0 fixed32 upper <= 1 200, fixed16 <= 400; both loops on the M0 in fixed point <= 2 KiB text and <= 128 B state.
 
 Usage: ``python bench/codegen_targets.py [--steps 200]``.
 """
@@ -152,7 +152,7 @@ def main(argv=None) -> int:
     get = lambda k, t: next(r for r in rows if r["kind"] == k and r["target"] == t)  # noqa: E731
     m4 = get("float", "cortex-m4f")
     checks = [
-        ("M4F float upper <= 4 instructions/MAC", m4["steps"]["upper"] / m4["macs"], 4.0),
+        ("M4F float upper <= 3.5 instructions/MAC (issue 13)", m4["steps"]["upper"] / m4["macs"], 3.5),
         ("M0 fixed32 upper <= 1200 instructions", get("fixed32", "cortex-m0")["steps"]["upper"], 1200.0),
         ("M0 fixed16 upper <= 400 instructions", get("fixed16", "cortex-m0")["steps"]["upper"], 400.0),
     ]

@@ -185,7 +185,10 @@ def float_context(dd, precision: str, target: str) -> dict:
         # vectorize the rows (SLP) whatever the block structure of A
         terms = [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
         # (a non-zero marker keeps the zero coupling term of a paired real pole)
-        terms += [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
+        a_terms = [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
+        # explicit fmaf chains (no SLP): state terms first, as in the output row; the inputs then
+        # stay live to the end of every chain, which saves register copies on the M4F
+        terms = a_terms + terms if use_fma else terms + a_terms
         state_exprs.append(combine(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification
@@ -498,7 +501,7 @@ def build(params, scheme: str, *, mode: str | None = None, method: str | None = 
     ctx_h = {"generator": GENERATOR, "digest": params_digest(dd)}
     sources = [n for n in files if n.endswith(".c") and "/" not in n]
     headers = [n for n in files if n.endswith(".h") and "/" not in n]
-    uses_libm = any(b"#include <math.h>" in files[n] for n in sources)
+    uses_libm = any(b"fmaf(" in files[n] for n in sources)  # fabsf is inlined everywhere
     files.update(build_files(prefix, sources, ctx_h, headers, uses_libm))
     if target != "host":
         try:

@@ -20,6 +20,7 @@
  * Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) with the
  * plant discretized exactly; inter-sample behaviour beyond that is not.
  */
+#include <math.h>
 #include <stdint.h>
 
 #include "regen_s1_upper.h"
@@ -111,12 +112,9 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
     s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
 
     s->status = 0u;
-    if (i_ref > I_MAX) {
-        i_ref = I_MAX;
-        s->status = REGEN_S1_STATUS_SATURATED;
-        s->faults |= REGEN_S1_STATUS_SATURATED;
-    } else if (i_ref < -I_MAX) {
-        i_ref = -I_MAX;
+    /* one comparison of the magnitude on the common (unsaturated) path */
+    if (fabsf(i_ref) > I_MAX) {
+        i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
         s->status = REGEN_S1_STATUS_SATURATED;
         s->faults |= REGEN_S1_STATUS_SATURATED;
     }
