@@ -119,7 +119,10 @@ def test_sensor_plausibility_ranges_reach_the_c_and_the_dbc(tmp_path):
     assert (man["stroke_range_m"], man["body_velocity_range_m_s"], man["current_range_A"]) == (0.12, 1.5, 300.0)
     upper = em.files["regen_s1_upper.c"].decode()
     import re
-    lit = lambda name: float(re.search(rf"#define {name} +([-0-9.e]+)f", upper).group(1))  # noqa: E731
+    import struct
+    # the limits are emitted as the IEEE-754 bits of the float (integer input checks)
+    lit = lambda name: struct.unpack("<f", struct.pack("<I", int(re.search(  # noqa: E731
+        rf"#define {name}_BITS +0x([0-9A-F]+)u", upper).group(1), 16)))[0]
     assert lit("VEL_RANGE") == 1.5 and abs(lit("STROKE_RANGE") - 0.12) < 1e-8
     db = cantools.database.load_string(dbc.dbc_text(dbc.network(q)), database_format="dbc")
     sig = db.get_message_by_name("SuspSensor").get_signal_by_name("BodyVelocity")
