@@ -87,7 +87,7 @@ def test_check_command(tmp_path, monkeypatch, capsys):
     stale = tmp_path / "generated"
     shutil.copytree(ROOT / "generated", stale)
     p = stale / "S2" / "regen_s2_upper.c"
-    p.write_bytes(p.read_bytes().replace(b"if (i_ref > I_MAX)", b"if (i_ref > 2 * I_MAX)"))
+    p.write_bytes(p.read_bytes().replace(b"s->faults = 0u;", b"s->faults = 1u;"))
     (stale / "S1" / "stray.txt").write_text("x")
     capsys.readouterr()
     assert main(["check", "--dir", str(stale)]) == 1
