@@ -174,6 +174,16 @@ def test_install_and_find_package(tmp_path, precision):
     _run([cmake, "--build", app / "build"])
     for exe in ("consumer_c", "consumer_cxx"):
         _check_outputs(em, y, _run([app / "build" / exe]))
+    # the version file: the generator's version is accepted, another major version is refused
+    from codegen import __version__
+    for version, ok in ((__version__, True), (f"{int(__version__.split('.')[0]) + 1}.0", False)):
+        other = tmp_path / f"v{version}"
+        other.mkdir()
+        (other / "CMakeLists.txt").write_text(f"cmake_minimum_required(VERSION 3.13)\nproject(v C)\n"
+                                              f"find_package({p} {version} REQUIRED)\n")
+        r = subprocess.run([cmake, "-S", str(other), "-B", str(other / "b"), f"-DCMAKE_PREFIX_PATH={prefix}"],
+                           capture_output=True, text=True)
+        assert (r.returncode == 0) == ok, (version, r.stdout + r.stderr)
 
 
 @pytest.mark.parametrize("precision", ["float", "double", "fixed16", "fixed32"])
