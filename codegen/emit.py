@@ -78,6 +78,22 @@ def c_literal(x: float, precision: str) -> str:
     return s + ("f" if precision == "float" else "")
 
 
+def real_bits(precision: str) -> dict:
+    """The unsigned integer type of a float/double's IEEE-754 bits for the input checks: ``type``,
+    ``mag_mask`` (all but the sign), ``exp_ones`` (+Inf) as C literals, and ``of(x)``: the
+    magnitude bits of the literal ``c_literal(x)`` (what the compiler makes of it; the float
+    literal is the float32 value to 9 digits, which round-trips)."""
+    if precision == "float":
+        def of(x: float) -> str:
+            return f"0x{int(np.float32(abs(float(x))).view(np.uint32)):08X}u"
+        return {"type": "uint32_t", "mag_mask": "0x7FFFFFFFu", "exp_ones": "0x7F800000u", "of": of}
+
+    def of64(x: float) -> str:
+        return f"UINT64_C(0x{int(np.float64(abs(float(x))).view(np.uint64)):016X})"
+    return {"type": "uint64_t", "mag_mask": "UINT64_C(0x7FFFFFFFFFFFFFFF)",
+            "exp_ones": "UINT64_C(0x7FF0000000000000)", "of": of64}
+
+
 def _dot(terms: list[tuple[str, float]]) -> str:
     """'a * x + b * y' over the non-zero coefficients (structural zeros of the realization skipped)."""
     parts = [f"{c} * {v}" for c, v, k in terms if k != 0.0]
@@ -132,6 +148,9 @@ def float_context(dd, precision: str, target: str) -> dict:
     zero = lit(0.0)
     nk = dd.nk
     Ad, Bd, Cd, Dd = (np.asarray(m, float) for m in (dd.Ad, dd.Bd, dd.Cd, dd.Dd))
+    # 1/phi folded into the output row at generation: the step yields i_ref (A) directly, with
+    # no run-time division (a VDIV is ~14 cycles on the M4F)
+    Cd, Dd = Cd / dd.phi, Dd / dd.phi
     y = ("stroke", "body_velocity")
     out_terms = [(f"CD[{j}]", f"x{j}", Cd[0, j]) for j in range(nk)]
     out_terms += [(f"DD[{j}]", y[j], Dd[0, j]) for j in range(2)]
@@ -144,7 +163,10 @@ def float_context(dd, precision: str, target: str) -> dict:
         # vectorize the rows (SLP) whatever the block structure of A
         terms = [(f"BD[{i}][{j}]", y[j], Bd[i, j]) for j in range(2)]
         # (a non-zero marker keeps the zero coupling term of a paired real pole)
-        terms += [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
+        a_terms = [(f"AD[{i}][{j}]", f"x{j}", 1.0 if j == partner.get(i) else Ad[i, j]) for j in range(nk)]
+        # explicit fmaf chains (no SLP): state terms first, as in the output row; the inputs then
+        # stay live to the end of every chain, which saves register copies on the M4F
+        terms = a_terms + terms if use_fma else terms + a_terms
         state_exprs.append(combine(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification
@@ -180,6 +202,7 @@ def float_context(dd, precision: str, target: str) -> dict:
         "velocity_range": dd.ranges.body_velocity, "current_range": dd.ranges.current,
         "k1": float(cl.Kd[0]), "k2": float(cl.Kd[1]), "ts_lower": float(cl.ts), "u_max": float(cl.u_max),
         "kaw": float(cl.kaw_d), "anti_windup": cl.anti_windup, "ratio": dd.ratio,
+        "uses_fma": use_fma, "bits": real_bits(precision),
     }
 
 
@@ -199,12 +222,22 @@ def render_float(dd, precision: str = "float", target: str = "host") -> dict[str
     return files
 
 
-def build_files(prefix: str, sources: list[str], h: dict) -> dict[str, bytes]:
-    """Makefile and CMakeLists.txt building the static library ``lib<prefix>.a``."""
+def build_files(prefix: str, sources: list[str], h: dict, headers: list[str] = (),
+                uses_libm: bool = False) -> dict[str, bytes]:
+    """Makefile, CMakeLists.txt and ``<prefix>Config.cmake.in`` building (and, with CMake,
+    installing and exporting as ``<prefix>::<prefix>``) the static library ``lib<prefix>.a``."""
+    from . import __version__
+    from .cflags import STRICT
     env = environment("c")
-    ctx = {"prefix": prefix, "sources": sorted(sources), "h": h}
+    srcs = sorted(sources)
+    ctx = {"prefix": prefix, "PREFIX": prefix.upper(), "sources": srcs, "h": h,
+           "core_sources": [c for c in srcs if not c.endswith("_si.c")],
+           "si_sources": [c for c in srcs if c.endswith("_si.c")], "headers": sorted(headers),
+           "uses_libm": uses_libm, "version": __version__,
+           "warn_flags": [f for f in STRICT if not f.startswith("-std=")]}
     return {"Makefile": env.get_template("Makefile.j2").render(**ctx).encode(),
-            "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode()}
+            "CMakeLists.txt": env.get_template("CMakeLists.txt.j2").render(**ctx).encode(),
+            f"{prefix}Config.cmake.in": env.get_template("Config.cmake.in.j2").render(**ctx).encode()}
 
 
 _PROTO = re.compile(r"^([A-Za-z_][\w ]*?[\w*]+)\s+\**(\w+)\(([^)]*)\);\s*$", re.M)
@@ -476,7 +509,9 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
             extra["fixedpoint"] = json.loads(files[name])
     ctx_h = {"generator": GENERATOR, "digest": params_digest(dd)}
     sources = [n for n in files if n.endswith(".c") and "/" not in n]
-    files.update(build_files(prefix, sources, ctx_h))
+    headers = [n for n in files if n.endswith(".h") and "/" not in n]
+    uses_libm = any(b"fmaf(" in files[n] for n in sources)  # fabsf is inlined everywhere
+    files.update(build_files(prefix, sources, ctx_h, headers, uses_libm))
     if target != "host":
         try:
             tg = importlib.import_module("codegen.targets")
@@ -484,7 +519,7 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
             if exc.name != "codegen.targets":
                 raise
             raise ConfigError("--target", target, "Cortex-M target support not installed") from None
-        files.update(tg.build_files(target, dict(files)))
+        files.update(tg.build_files(target, dict(files), prefix))
         report = files.get(f"{target}_build.json")
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)
