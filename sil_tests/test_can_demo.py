@@ -34,7 +34,8 @@ def test_demo_writes_log_csv_plot_and_summary(tmp_path):
     out = tmp_path / "demo"
     r = _cli("--scheme", "S1", "--road", "bump", "--duration", "1.0", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
-    names = {p.name for p in out.iterdir()}
+    assert (out / ".gen-controller-output").is_file()             # the folder is stamped as ours
+    names = {p.name for p in out.iterdir()} - {".gen-controller-output"}
     assert names == {"bus.log", "bus.csv", "bus.png", "summary.txt", "summary.json", "suspension.dbc",
                      "harness.dbc"}
     msgs = list(can.LogReader(str(out / "bus.log")))          # python-can reads the candump log
