@@ -2,7 +2,9 @@
 exactly one line on stderr naming the field or option, no traceback, and nothing lost: the user's
 files and the previous output are byte-identical afterwards and no temporary is left behind.
 
-The defects of issue 12 each have a test named ``test_defect_<n>_...`` that reproduces it; signals
+``CASES`` holds 103 distinct cases (config content and paths, output folders, --csv/--save/--design
+paths, run size and options). The defects of issue 12 that this suite owns (1-9, 13-19; 11 and 14 are
+also covered by cases) each have a test named ``test_defect_<n>_...`` that reproduces it; signals
 are delivered at controlled points with the writer's test hook (``_GEN_CONTROLLER_PAUSE=step:FILE``:
 the writer creates FILE and sleeps at that step), so the kill tests do not depend on timing.
 """
