@@ -263,5 +263,5 @@ def test_every_subcommand_has_json():
         names.append(name)
         assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
     tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
-              "can-demo"}
+              "can-demo", "fmu"}
     assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"

@@ -23,6 +23,7 @@ COMMANDS = {
     "check": "check",
     "can-demo": "can_demo",
     "config": "config",
+    "fmu": "fmu",
 }
 
 
