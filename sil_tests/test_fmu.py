@@ -237,10 +237,15 @@ def test_binary_exports_fmi2_cosimulation_api_and_allocates_nothing_itself():
     assert not imported & {"malloc", "calloc", "realloc", "free"}, imported
 
 
-def test_sources_build_against_fmpy_headers():
-    """sources/ builds on its own with another copy of the FMI headers (fmpy's) and the strict flags."""
+@pytest.mark.parametrize("precision", ["float", "fixed32"])
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+def test_sources_build_against_fmpy_headers(compiler, precision):
+    """sources/ builds on its own, warning-free under the strict flags with gcc and clang, with
+    another copy of the FMI headers (fmpy's)."""
     require_fmpy()
-    f = fmu("fixed32")
+    if shutil.which(compiler) is None:
+        pytest.fail(f"{compiler} not found: apt-get install {compiler}", pytrace=False)
+    f = fmu(precision)
     c_dir = Path(fmpy.__file__).parent / "c-code"
     with tempfile.TemporaryDirectory() as td:
         with zipfile.ZipFile(io.BytesIO(f.data)) as zf:
@@ -248,7 +253,7 @@ def test_sources_build_against_fmpy_headers():
                 if n.startswith("sources/"):
                     (Path(td) / Path(n).name).write_bytes(zf.read(n))
         srcs = sorted(p.name for p in Path(td).glob("*.c"))
-        proc = subprocess.run(["gcc", *STRICT, "-O2", "-fPIC", "-shared", "-I", str(c_dir), "-o", "x.so", *srcs],
+        proc = subprocess.run([compiler, *STRICT, "-O2", "-fPIC", "-shared", "-I", str(c_dir), "-o", "x.so", *srcs],
                               cwd=td, capture_output=True, text=True)
     assert proc.returncode == 0 and not proc.stderr.strip(), proc.stderr
 
