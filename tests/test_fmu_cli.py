@@ -10,7 +10,7 @@ import zipfile
 import pytest
 
 from codegen import params as P
-from test_cli_json import assert_written, cli, run_json
+from test_cli_json import ROOT, assert_written, cli, run_json
 
 
 def test_fmu_json_reports_what_it_wrote(tmp_path):
@@ -39,6 +39,7 @@ def test_fmu_json_reports_what_it_wrote(tmp_path):
     (["--scheme", "S1", "--precision", "fixed64"], "--precision: invalid choice: 'fixed64'"),
     (["--scheme", "S4"], "--scheme: invalid choice: 'S4'"),
     (["--precision", "float"], "--scheme = None"),
+    (["--design", str(ROOT / "codegen/data/designs/S1.json"), "--scheme", "S2"], "the --design file is for S1"),
 ])
 def test_bad_options_are_one_line_exit_2(tmp_path, args, needle):
     out = tmp_path / "out"

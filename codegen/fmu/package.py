@@ -58,6 +58,7 @@ class Fmu:
     data: bytes
     entries: dict = field(default_factory=dict)
     compiler: str = ""
+    variables: tuple = ()
 
     @property
     def filename(self) -> str:
@@ -72,7 +73,7 @@ class Fmu:
                 "cflags": list(STRICT + OPT_FLAGS), "fmu": self.filename,
                 "fmu_sha256": hashlib.sha256(self.data).hexdigest(),
                 "entries": {n: hashlib.sha256(b).hexdigest() for n, b in sorted(self.entries.items())},
-                "variables": [{k: v for k, v in var.items() if k != "start"} for var in variables(self.precision)]}
+                "variables": list(self.variables)}
 
     def write(self, out_dir: str | Path, field_name: str = "--out") -> dict[str, bytes]:
         """Replace ``out_dir`` by ``<model_identifier>.fmu`` and ``manifest.json`` (atomically);
@@ -90,26 +91,30 @@ def model_identifier(prefix: str, precision: str) -> str:
     return f"{prefix.split('_fx')[0]}_{precision}"
 
 
-def variables(precision: str, status_bits: dict[str, int] | None = None, ranges=None) -> list[dict]:
-    """The scalar variables in modelDescription order (index = position + 1)."""
-    rng = (lambda x, u: f"; plausibility limit +/- {x:g} {u} (beyond: safe output, status RANGE)") if ranges \
-        else (lambda x, u: "")
-    r = ranges or type("R", (), {"stroke": 0, "body_velocity": 0, "current": 0})
-    bits = ", ".join(f"{v} {k}" for k, v in sorted((status_bits or {}).items(), key=lambda kv: kv[1]))
-    bits = f" (bits: {bits})" if bits else ""
+def variables(status_bits: dict[str, int], ranges) -> list[dict]:
+    """The scalar variables in modelDescription order (index = position + 1).
+
+    ``status_bits``: name -> bit of the emitted headers; ``ranges``: the emission's
+    :class:`~codegen.discretize.InputRanges` (plausibility limits, SI units)."""
+    def limit(x: float, unit: str) -> str:
+        return f"; plausibility limit +/- {x:g} {unit} (beyond: safe output, status RANGE)"
+
+    bits = ", ".join(f"{v} {k}" for k, v in sorted(status_bits.items(), key=lambda kv: kv[1]))
     inp = dict(type="Real", causality="input", variability="continuous", initial=None, start="0.0")
     out = dict(causality="output", variability="discrete", initial="calculated", start=None)
     return [
-        dict(inp, name="stroke", vr=0, unit="m", description="suspension stroke (deflection)" + rng(r.stroke, "m")),
+        dict(inp, name="stroke", vr=0, unit="m",
+             description="suspension stroke (deflection)" + limit(ranges.stroke, "m")),
         dict(inp, name="body_velocity", vr=1, unit="m/s",
-             description="vertical body velocity" + rng(r.body_velocity, "m/s")),
-        dict(inp, name="i_meas", vr=2, unit="A", description="measured motor current" + rng(r.current, "A")),
+             description="vertical body velocity" + limit(ranges.body_velocity, "m/s")),
+        dict(inp, name="i_meas", vr=2, unit="A",
+             description="measured motor current" + limit(ranges.current, "A")),
         dict(out, type="Real", name="voltage", vr=3, unit="V",
              description="terminal voltage command of the current loop, held over the step"),
         dict(out, type="Real", name="i_ref", vr=4, unit="A",
              description="current reference of the upper controller, held between its samples"),
         dict(out, type="Integer", name="status", vr=5, unit=None,
-             description="status bits of the last sample: upper controller | current loop << 8" + bits),
+             description=f"status bits of the last sample: upper controller | current loop << 8 (bits: {bits})"),
         dict(out, type="Integer", name="faults", vr=6, unit=None,
              description="OR of the status bits since the last reset (same layout as status)"),
     ]
@@ -221,7 +226,7 @@ def build_fmu(em, *, compiler: str = "gcc") -> Fmu:
     c_sources = sorted(n for n in sources if n.endswith(".c"))
     if fixed:  # the wrapper converts SI values with the emission's optional _si.c (kept in)
         assert f"{em.prefix}_si.c" in c_sources, c_sources
-    bits = _status_bits(c_files)
+    var = variables(_status_bits(c_files), dd.ranges)
     d = dd.design
     desc = (f"Two-layer regenerative-suspension controller {d.scheme} ({d.mode} mode, gamma {d.gamma:.6g}), "
             f"{em.precision}: upper controller at {1 / dd.ts_upper:g} Hz, current loop at {1 / ts:g} Hz "
@@ -229,7 +234,8 @@ def build_fmu(em, *, compiler: str = "gcc") -> Fmu:
     md = env.get_template("fmu/modelDescription.xml.j2").render(
         model_name=f"{em.prefix} two-layer controller ({em.precision})", description=desc,
         version=__version__, c_sources=c_sources,
-        variables=variables(em.precision, bits, dd.ranges), output_indices=[4, 5, 6, 7], **ctx).encode()
+        variables=var, output_indices=[i + 1 for i, v in enumerate(var) if v["causality"] == "output"],
+        **ctx).encode()
     bd = env.get_template("fmu/buildDescription.xml.j2").render(
         c_sources=c_sources, flags=list(STRICT + OPT_FLAGS), **ctx).encode()
     cc = _find_gcc(compiler)
@@ -243,4 +249,4 @@ def build_fmu(em, *, compiler: str = "gcc") -> Fmu:
         if name in em.files:
             entries[f"documentation/{name}"] = em.files[name]
     return Fmu(model_identifier=ident, guid=guid, scheme=d.scheme, precision=em.precision, step_size=ts,
-               data=_zip(entries), entries=entries, compiler=_compiler_version(cc))
+               data=_zip(entries), entries=entries, compiler=_compiler_version(cc), variables=tuple(var))
