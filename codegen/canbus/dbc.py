@@ -41,6 +41,9 @@ from ..params import Params
 def template_dir() -> Path:
     """``templates/can``: from the installed package ``codegen.templates`` or the source tree."""
     import importlib
+    src = Path(__file__).resolve().parents[2] / "templates" / "can"
+    if (src / "susp_can.c.j2").is_file():      # a checkout: its own templates, not an install's
+        return src
     try:
         mod = importlib.import_module("codegen.templates")
         for p in getattr(mod, "__path__", []):

@@ -33,9 +33,10 @@ def hil_stream_bytes(n_sub: int) -> dict[str, int]:
 def hil_parts(n_bytes: int) -> int:
     """64-byte frames that carry a stream of ``n_bytes`` (SUSP_HIL_PARTS)."""
     return -(-n_bytes // HIL_PART_LEN)
-NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "can_socket.h", "can_socket.c", "susp_hil.h",
-                  "susp_ecu_main.c", "susp_drive_main.c")
-PORTABLE = ("susp_can.c", "susp_nodes.c")
+NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "susp_step.h", "susp_step.c", "can_socket.h",
+                  "can_socket.c", "susp_hil.h", "susp_ecu_main.c", "susp_drive_main.c")
+PORTABLE = ("susp_can.c", "susp_nodes.c", "susp_step.c")
+LIBRARY = "libsusp_nodes.so"
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool |
     if sanitize:
         which = "address,undefined" if sanitize is True else str(sanitize)
         flags += ["-g", f"-fsanitize={which}", "-fno-sanitize-recover=all"]
-    common = ["susp_can.c", "susp_nodes.c", "can_socket.c"]
+    common = ["susp_can.c", "susp_nodes.c", "susp_step.c", "can_socket.c"]
     targets = {"susp_ecu": ["susp_ecu_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"],
                "susp_drive": ["susp_drive_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"]}
     tag = hashlib.sha256(b"".join(files[k] for k in sorted(files)) + " ".join(flags).encode()).hexdigest()[:16]
@@ -105,3 +106,35 @@ def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool |
             raise UserError(f"cannot build {target}: {r.stderr.strip()[:400]}")
     stamp.write_text(tag)
     return NodeBuild(out, paths["susp_ecu"], paths["susp_drive"], prefix)
+
+
+def build_library(net: Network, emission, out_dir: str | Path, *, cc: str | None = None) -> Path:
+    """Compile the portable node logic of both nodes (frame C, ``susp_nodes.c``, ``susp_step.c``
+    and the controller C) into one shared library in ``out_dir`` and return its path.
+
+    Why: where no SocketCAN exists (python-can's ``virtual`` interface, macOS, Windows) the same
+    generated C runs the ECU and the drive, called through ctypes by :mod:`.cnodes`."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = node_sources(net, emission)
+    for name, data in files.items():
+        p = out / name
+        if not p.exists() or p.read_bytes() != data:
+            p.write_bytes(data)
+    cc = cc or compiler()
+    prefix = emission.prefix
+    flags = [*CFLAGS_STRICT, "-O2", "-fPIC", "-shared"]
+    srcs = [*PORTABLE, f"{prefix}_upper.c", f"{prefix}_current.c"]
+    tag = hashlib.sha256(b"".join(files[k] for k in sorted(files)) + " ".join(flags).encode()).hexdigest()[:16]
+    lib = out / LIBRARY
+    stamp = out / ".library-tag"
+    if stamp.exists() and stamp.read_text() == tag and lib.exists():
+        return lib
+    tmp = out / f".{LIBRARY}.{os.getpid()}"
+    r = subprocess.run([cc, *flags, "-I", str(out), "-o", str(tmp), *[str(out / f) for f in srcs], "-lm"],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise UserError(f"cannot build {LIBRARY}: {r.stderr.strip()[:400]}")
+    os.replace(tmp, lib)
+    stamp.write_text(tag)
+    return lib

@@ -1,4 +1,4 @@
-"""The plant node: quarter car + motor electrics on the bus (python-can, ``socketcan`` interface).
+"""The plant node: quarter car + motor electrics on the bus (python-can, any interface).
 
 It plays three roles of the simulation bench:
 
@@ -12,26 +12,33 @@ It plays three roles of the simulation bench:
   checks the drive's inputs against its own integration (:attr:`PlantNode.prediction_error`,
   rounding only: the plant is linear). One exchange per cycle instead of one per sample.
 
-Lock-step cycle k (deterministic): injected frames (python-can), then, in one batch
-(:class:`.mmsg.BatchSocket`, one ``sendmmsg``), the PowerSense of the cycle on the bench link and
-SuspSensor(k) -- or SimSyncA(k) when the scenario drops the sensor frame -- on the vehicle bus.
-The ECU runs its cycle on the first valid sensor frame (or on SimSyncA) and sends MotorCommand(k)
-and SimEcuDone(k); the drive, which has the PowerSense queued already, runs the cycle on
-SimEcuDone(k) and sends MotorStatus(k) and PowerActuate(k). The vehicle frames travel on one
-interface, so every receiver sees them in this order. Why batches: under user-mode-linux every
-system call costs ~70 us, and python-can's ``send`` makes three (time, select, send); the SuspSensor
-frame is a python-can ``Message`` encoded by python-can's ``build_can_frame``. Injected frames
-precede the genuine ones of the cycle; "replay" repeats the genuine command of the previous cycle.
+Buses: two python-can buses made with the public API, ``can.Bus(interface=..., channel=...)``:
+the vehicle bus (classic CAN) and the bench link (``fd=True``); ``interface`` is any python-can
+interface (``socketcan``, ``virtual``, ``udp_multicast``, a vendor's). Frames are
+``can.Message`` objects, sent with ``Bus.send`` and received with ``Bus.recv``.
+
+Lock-step cycle k (deterministic): injected frames, the PowerSense of the cycle on the bench link,
+then SuspSensor(k) -- or SimSyncA(k) when the scenario drops the sensor frame -- on the vehicle
+bus. The ECU runs its cycle on the first valid sensor frame (or on SimSyncA) and sends
+MotorCommand(k) and SimEcuDone(k); the drive, which has the PowerSense already, runs the cycle on
+SimEcuDone(k) and sends MotorStatus(k) and PowerActuate(k). The vehicle frames travel on one bus,
+so every receiver sees them in this order. Injected frames precede the genuine ones of the cycle;
+"replay" repeats the genuine command of the previous cycle.
+
+Socketcan lock-step fast path (``batch=True``): the same frames, but a cycle's bench-link and
+vehicle frames leave in one ``sendmmsg`` and the PowerActuate parts arrive with one ``recvmmsg``
+(:class:`.mmsg.BatchSocket`, our own raw socket, not python-can's). Why: under user-mode-linux a
+system call costs ~70 us and python-can's ``send``/``recv`` make two to three each (time, select,
+send/recv), about 1 ms more per cycle there (examples/can_demo.md has the figures).
 
 Real time: the same frames without SimSync*, paced by the wall clock at the upper rate; the plant
-sends SuspSensor on python-can's socket, waits for the cycle's MotorCommand at most
-``command_budget`` of the period (else a deadline miss: the drive keeps its previous reference),
-then exchanges the cycle's PowerSense / PowerActuate (see :meth:`PlantNode.run_realtime`).
+sends SuspSensor, waits for the cycle's MotorCommand at most ``command_budget`` of the period
+(else a deadline miss: the drive keeps its previous reference), then exchanges the cycle's
+PowerSense / PowerActuate (see :meth:`PlantNode.run_realtime`).
 """
 
 from __future__ import annotations
 
-import socket
 import struct
 import time
 from dataclasses import dataclass, field
@@ -108,11 +115,21 @@ class Faults:
 
 
 class PlantNode:
-    """State and buses of the plant; :meth:`run_lockstep` / :meth:`run_realtime` fill the arrays."""
+    """State and buses of the plant; :meth:`run_lockstep` / :meth:`run_realtime` fill the arrays.
+
+    Parameters
+    ----------
+    vehicle_bus, hil_bus : python-can channels of the vehicle bus and of the bench link.
+    interface : python-can interface name (as ``can.Bus(interface=...)``).
+    batch : socketcan only: the lock-step fast path (:class:`.mmsg.BatchSocket`); None picks it
+        for ``socketcan``.
+    bus_kwargs : further keyword arguments of ``can.Bus`` (e.g. a vendor interface's bitrate).
+    """
 
     def __init__(self, net: Network, db, vehicle_bus: str, hil_bus: str, Phi, Gu, Gw, w,
                  n_lower: int, m_sub: int, u_bus: float, timeout_s: float = 10.0,
-                 listen: tuple[str, ...] | None = None):
+                 listen: tuple[str, ...] | None = None, *, interface: str = "socketcan",
+                 batch: bool | None = None, bus_kwargs: dict | None = None):
         import can
         self.net = net
         self.db = db
@@ -123,13 +140,24 @@ class PlantNode:
         self.n_cycles = -(-n_lower // ratio)
         self.u_bus = float(u_bus)
         self.timeout_s = timeout_s
+        self.interface = interface
         names = listen or ("MotorCommand", "MotorStatus", "SimEcuDone")
         ids = [net.message(n).frame_id for n in names]
-        self.bus = can.Bus(interface="socketcan", channel=vehicle_bus, receive_own_messages=False,
-                           can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
-        self.link = BatchSocket([HIL["actuate_id"]], timeout_s)
-        self.if_vehicle = socket.if_nametoindex(vehicle_bus)
-        self.if_hil = socket.if_nametoindex(hil_bus)
+        kw = dict(bus_kwargs or {})
+        self.bus = can.Bus(interface=interface, channel=vehicle_bus, receive_own_messages=False,
+                           can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids], **kw)
+        self.batch = (interface == "socketcan") if batch is None else bool(batch)
+        self.link = None
+        self.hil = None
+        if self.batch:
+            import socket
+            self.link = BatchSocket([HIL["actuate_id"]], timeout_s)
+            self.if_vehicle = socket.if_nametoindex(vehicle_bus)
+            self.if_hil = socket.if_nametoindex(hil_bus)
+        else:
+            self.hil = can.Bus(interface=interface, channel=hil_bus, fd=True, receive_own_messages=False,
+                               can_filters=[{"can_id": HIL["actuate_id"], "can_mask": 0x7FF,
+                                             "extended": False}], **kw)
         self._prediction_maps()
         self.sensor_msg = db.get_message_by_name("SuspSensor")
         sm = net.message("SuspSensor")
@@ -155,19 +183,26 @@ class PlantNode:
         self.W2 = W.reshape(2 * self.ratio, -1)      # (2N, N m_sub)
 
     @staticmethod
-    def _parts(can_id: int, cycle: int, stream: bytes, mode: int = 0) -> list[bytes]:
+    def _payloads(cycle: int, stream: bytes, mode: int = 0) -> list[bytes]:
+        """64-byte bench-link payloads of ``stream``: header (cycle, part, mode) + a chunk each."""
         body = HIL_PART_LEN
-        out = []
-        for p in range(hil_parts(len(stream))):
-            chunk = stream[p * body:(p + 1) * body]
-            out.append(canfd_frame(can_id, struct.pack("<IBBH", cycle & 0xFFFFFFFF, p, mode, 0)
-                                   + chunk + bytes(body - len(chunk))))
-        return out
+        return [struct.pack("<IBBH", cycle & 0xFFFFFFFF, p, mode, 0) + stream[p * body:(p + 1) * body]
+                + bytes(body - len(stream[p * body:(p + 1) * body])) for p in range(hil_parts(len(stream)))]
 
-    def _model_frames(self) -> list[tuple[int, bytes]]:
+    @staticmethod
+    def _parts(can_id: int, cycle: int, stream: bytes, mode: int = 0) -> list[bytes]:
+        """``struct canfd_frame`` bytes of :meth:`_payloads` (the batch path's layout)."""
+        return [canfd_frame(can_id, d) for d in PlantNode._payloads(cycle, stream, mode)]
+
+    def _hil_messages(self, can_id: int, cycle: int, stream: bytes) -> list:
+        import can
+        return [can.Message(arbitration_id=can_id, data=d, is_fd=True, is_extended_id=False)
+                for d in self._payloads(cycle, stream)]
+
+    def _model_messages(self) -> list:
         m = self.markov
         stream = struct.pack(f"<{2 * len(m)}d", *m[:, 0], *m[:, 1])
-        return [(self.if_hil, f) for f in self._parts(HIL["model_id"], MODEL_CYCLE, stream)]
+        return self._hil_messages(HIL["model_id"], MODEL_CYCLE, stream)
 
     def _free_response(self, k: int) -> np.ndarray:
         """(N, 2): drive inputs of cycle k with zero voltage."""
@@ -178,11 +213,31 @@ class PlantNode:
             win = np.concatenate([win, np.zeros(N * M - win.size)])
         return (self.F2 @ self.s + self.W2 @ win).reshape(N, 2)
 
-    def _sense_frames(self, k: int, y_free: np.ndarray) -> list[tuple[int, bytes]]:
+    def _sense_messages(self, k: int, y_free: np.ndarray) -> list:
         stream = struct.pack(f"<{2 * self.ratio + 1}d", *y_free[:, 0], *y_free[:, 1], self.u_bus)
-        return [(self.if_hil, f) for f in self._parts(HIL["sense_id"], k, stream)]
+        return self._hil_messages(HIL["sense_id"], k, stream)
 
     # ---- frames ----------------------------------------------------------------------------------
+    @staticmethod
+    def _raw(msg) -> bytes:
+        """Kernel layout (``struct can_frame`` / ``canfd_frame``) of a python-can Message, for the
+        batch path (our own packing, field by field from the Message's public attributes)."""
+        ident = msg.arbitration_id | (0x80000000 if msg.is_extended_id else 0)
+        if msg.is_fd:
+            return struct.pack("=IBBBB64s", ident, len(msg.data), 0, 0, 0, bytes(msg.data))
+        return struct.pack("=IB3x8s", ident, len(msg.data), bytes(msg.data))
+
+    def _send_cycle(self, hil_msgs: list, vehicle_msgs: list) -> None:
+        """The bench-link frames first (queued before the chain starts), then the vehicle frames."""
+        if self.batch:
+            self.link.send([(self.if_hil, self._raw(m)) for m in hil_msgs]
+                           + [(self.if_vehicle, self._raw(m)) for m in vehicle_msgs])
+            return
+        for m in hil_msgs:
+            self.hil.send(m)
+        for m in vehicle_msgs:
+            self.bus.send(m)
+
     def _send(self, frame_id: int, data: bytes) -> None:
         import can
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
@@ -210,6 +265,13 @@ class PlantNode:
                 data = bytes.fromhex(data_hex)
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=frame_id > 0x7FF))
 
+    def _actuate_parts(self):
+        """The PowerActuate payloads (64 bytes each) that arrived next; [] on timeout."""
+        if self.batch:
+            return [fr[8:72] for ifindex, _, fr in self.link.recv() if ifindex == self.if_hil]
+        m = self.hil.recv(self.timeout_s)
+        return [] if m is None else [bytes(m.data)]
+
     def _actuate(self, k: int) -> tuple[np.ndarray, float, int, bytes]:
         """Receive PowerActuate(k): (voltages (N,), latched i_ref, mode, flags (N bytes))."""
         N = self.ratio
@@ -218,14 +280,14 @@ class PlantNode:
         parts: dict[int, bytes] = {}
         mode = 0
         while len(parts) < n_parts:
-            got = self.link.recv()
+            got = self._actuate_parts()
             if not got:
                 raise TimeoutError(f"no PowerActuate of cycle {k} within {self.timeout_s} s")
-            for ifindex, _, fr in got:
-                cyc, part, mode = struct.unpack_from("<IBB", fr, 8)
-                if ifindex != self.if_hil or cyc != (k & 0xFFFFFFFF) or part >= n_parts or part in parts:
+            for data in got:
+                cyc, part, mode = struct.unpack_from("<IBB", data, 0)
+                if cyc != (k & 0xFFFFFFFF) or part >= n_parts or part in parts:
                     raise RuntimeError(f"bench link out of step: got cycle {cyc} part {part}, expected {k}")
-                parts[part] = fr[16:16 + body]
+                parts[part] = data[8:8 + body]
         stream = b"".join(parts[p] for p in range(n_parts))
         u = np.frombuffer(stream, dtype="<f8", count=N)
         i_ref = struct.unpack_from("<d", stream, 8 * N)[0]
@@ -262,14 +324,17 @@ class PlantNode:
         try:
             self.bus.shutdown()
         finally:
-            self.link.close()
+            if self.link is not None:
+                self.link.close()
+            if self.hil is not None:
+                self.hil.shutdown()
 
     # ---- loops -----------------------------------------------------------------------------------
     def run_lockstep(self, faults: Faults) -> None:
-        from can.interfaces.socketcan.socketcan import build_can_frame
+        import can
         ids = self.ids
         last_cmd = None
-        self.link.send(self._model_frames())
+        self._send_cycle(self._model_messages(), [])
         for k in range(self.n_cycles):
             if k in faults.inject_sensor:
                 self._inject(faults.inject_sensor[k], None)
@@ -279,13 +344,12 @@ class PlantNode:
                         last_cmd = bytes(m.data)
                 self._inject(faults.inject_command[k], last_cmd)
             y_free = self._free_response(k)
-            frames = self._sense_frames(k, y_free)
             if faults.sensor_dropped(k):
-                vehicle = struct.pack("=IB3x8s", ids["SimSyncA"], 4, struct.pack("<I", k & 0xFFFFFFFF))
+                vehicle = can.Message(arbitration_id=ids["SimSyncA"], is_extended_id=False,
+                                      data=struct.pack("<I", k & 0xFFFFFFFF))
             else:
-                vehicle = build_can_frame(self._sensor_message())
-            frames.append((self.if_vehicle, vehicle))
-            self.link.send(frames)          # bench link first: queued before the chain starts
+                vehicle = self._sensor_message()
+            self._send_cycle(self._sense_messages(k, y_free), [vehicle])
             self._apply(k, y_free)
 
     def run_realtime(self, faults: Faults, command_budget: float = 0.6) -> None:
@@ -300,22 +364,18 @@ class PlantNode:
         ``slips``: cycles that started more than a period late (the schedule is re-anchored there
         rather than run in a burst).
 
-        The vehicle frames are python-can Messages on python-can's SocketCAN socket, written with
-        ``build_can_frame`` and read with ``capture_message``; the Bus's ``send``/``recv`` wrappers
-        are bypassed here because their time() and select() calls cost ~80 us each under
-        user-mode-linux (about 8 of the ~18 system calls of a cycle).
+        The vehicle frames go through the python-can Bus (``send``, ``recv(timeout)``); under
+        user-mode-linux each of those calls costs two to three system calls of ~70 us
+        (examples/can_demo.md).
         """
-        import select
-
-        from can.interfaces.socketcan.socketcan import build_can_frame, capture_message
-        sock = self.bus.socket
         cmd_id = self.ids["MotorCommand"]
+        bus = self.bus
         T = self.net.cycle_s
         n = self.n_cycles
         lat = np.full(n, np.nan)
         overrun = np.zeros(n, dtype=bool)
         late_start = np.zeros(n)
-        self.link.send(self._model_frames())
+        self._send_cycle(self._model_messages(), [])
         t0 = time.monotonic() + 0.05
         slips = 0
         prev_end = None                  # (cycle, deadline) whose overrun the next clock read judges
@@ -334,32 +394,28 @@ class PlantNode:
                 start = time.monotonic()
             else:
                 start = now
-            while True:                  # stale commands (ECU timer cycles): drop them
-                try:
-                    sock.recv(72, socket.MSG_DONTWAIT)
-                except BlockingIOError:
-                    break
+            while bus.recv(0.0) is not None:   # stale commands (ECU timer cycles): drop them
+                pass
             late_start[k] = start - t_k
             dropped = faults.sensor_dropped(k)
             if not dropped:
-                sock.send(build_can_frame(self._sensor_message()))
+                bus.send(self._sensor_message())
             if k in faults.inject_sensor:
                 self._inject(faults.inject_sensor[k], None)
             if not dropped:
                 left = command_budget * T
                 deadline = start + left
                 while left > 0:
-                    ready, _, _ = select.select([sock], [], [], left)
-                    if not ready:
-                        break
-                    msg = capture_message(sock)
+                    msg = bus.recv(left)
                     now = time.monotonic()
-                    if msg is not None and msg.arbitration_id == cmd_id:
+                    if msg is None:
+                        break
+                    if msg.arbitration_id == cmd_id:
                         lat[k] = now - start
                         break
                     left = deadline - now
             y_free = self._free_response(k)
-            self.link.send(self._sense_frames(k, y_free))
+            self._send_cycle(self._sense_messages(k, y_free), [])
             self._apply(k, y_free)
             prev_end = (k, max(t_k, start) + T)
         if prev_end is not None:
