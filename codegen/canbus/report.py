@@ -1,4 +1,5 @@
-"""Outputs of a bus run: decoded CSV of a candump log, plot, summary against the in-process SIL."""
+"""Outputs of a bus run: the bus log (python-can readers and writers), its decoded CSV, a plot,
+the summary against the in-process SIL."""
 
 from __future__ import annotations
 
@@ -14,16 +15,32 @@ METRIC_KEYS = ("peak_body_acc", "rms_body_acc", "rms_body_acc_wk", "peak_stroke_
                "avg_power_terminal_w", "voltage_saturation_fraction")
 
 
+LOG_FORMATS = {".log": "candump", ".asc": "Vector ASC", ".blf": "Vector BLF"}
+
+
 def read_log(path: Path) -> list[tuple[float, str, int, bytes]]:
-    """Frames of a candump ``-L`` log: (timestamp s, interface, can_id, data)."""
+    """Frames of a bus log (candump ``.log``, ``.asc``, ``.blf``; python-can's ``LogReader``):
+    (timestamp s, channel, arbitration ID, data). CAN FD frames included."""
+    import can
     out = []
-    for line in Path(path).read_text().splitlines():
-        parts = line.split()
-        if len(parts) != 3:
-            continue
-        ident, _, data = parts[2].partition("#")
-        out.append((float(parts[0].strip("()")), parts[1], int(ident, 16), bytes.fromhex(data)))
+    with can.LogReader(str(path)) as reader:
+        for m in reader:
+            if m.is_error_frame:
+                continue
+            out.append((float(m.timestamp), str(m.channel) if m.channel is not None else "",
+                        int(m.arbitration_id), bytes(m.data)))
     return out
+
+
+def convert_log(src: Path, dest: Path) -> None:
+    """Write the frames of the log ``src`` to ``dest`` in the format of its extension (python-can's
+    ``LogReader`` and ``Logger``: candump ``.log``, Vector ``.asc``, ``.blf``)."""
+    import can
+    if Path(dest).suffix.lower() not in LOG_FORMATS:
+        raise ValueError(f"unknown log format {dest}")
+    with can.LogReader(str(src)) as reader, can.Logger(str(dest)) as writer:
+        for m in reader:
+            writer.on_message_received(m)
 
 
 def decoded_csv(log: Path, dbs) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -111,10 +112,21 @@ def _python() -> str:
 
 
 def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
-        timeout: float = 300.0) -> list[ScenarioResult]:
-    """Run ``scenarios`` in one vcan session; raises UserError if no vcan can be had."""
+        timeout: float = 300.0, channels: dict[str, str] | None = None) -> list[ScenarioResult]:
+    """Run ``scenarios`` in one bus session; raises UserError if no bus can be had.
+
+    ``backend``: ``"host"`` (vcan made here, root), ``"uml"`` (one user-mode-linux boot),
+    ``"channel"`` (the existing SocketCAN interfaces ``channels`` = {"vehicle": IF, "hil": IF},
+    no root needed), ``"virtual"`` (python-can's virtual interface in this process,
+    :mod:`.virtual`); default: host or uml, whichever works here (:func:`.vcan.backend`).
+    """
     from . import uml, vcan
 
+    if backend == "virtual":
+        from . import virtual
+        return virtual.run(bench, scenarios, timeout=timeout)
+    if backend == "channel" and not channels:
+        raise ValueError("backend 'channel' needs channels")
     backend = backend or vcan.backend()
     if backend is None:
         raise UserError(vcan.unavailable_reason())
@@ -134,6 +146,8 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
         buses = vcan.host_bus_names()
         names = list(buses)
         spec["buses"] = {"vehicle": names[0], "hil": names[1]}
+    elif backend == "channel":
+        spec["buses"] = {"vehicle": channels["vehicle"], "hil": channels["hil"]}
     else:
         spec["buses"] = dict(BUSES)
     spec_path = bench.workdir / "spec.json"
@@ -153,17 +167,39 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
             raise RuntimeError(f"vcan scenario failed inside user-mode-linux (exit {res.returncode}):\n"
                                f"{res.output[-3000:]}\n--- console ---\n{res.console[-1500:]}")
     else:
-        if not vcan.create_host_buses(buses):
+        if backend == "host" and not vcan.create_host_buses(buses):
             raise UserError("cannot create host vcan interfaces (needs root and the vcan module)")
         try:
-            r = subprocess.run(shlex.split(cmd), env={**os.environ, **env}, capture_output=True,
-                               text=True, timeout=timeout)
+            r = _run_host(shlex.split(cmd), {**os.environ, **env}, timeout)
         finally:
-            vcan.delete_host_buses(buses)
+            if backend == "host":
+                vcan.delete_host_buses(buses)
         if r.returncode != 0:
             raise RuntimeError(f"vcan scenario failed (exit {r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
     (bench.workdir / "backend.txt").write_text(backend)
     return collect(bench, scenarios)
+
+
+def _run_host(argv: list[str], env: dict, timeout: float) -> subprocess.CompletedProcess:
+    """Run the session script on this host in its own process group: on timeout or interruption
+    the whole group (plant, nodes, candump) is killed, and the reaper kills it if we die."""
+    from . import reaper
+
+    p = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    reaper.watch_group(p.pid)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"the bus scenario did not finish within {timeout:g} s (killed)") from None
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        p.wait()
+        reaper.unwatch_group(p.pid)
+    return subprocess.CompletedProcess(argv, p.returncode, out, err)
 
 
 def collect(bench: Bench, scenarios: list[Scenario]) -> list[ScenarioResult]:
@@ -267,7 +303,14 @@ def _run_one(spec: dict, r: dict) -> None:
     db.add_dbc_file(spec["harness_dbc"])
     procs = []
     dump = None
-    if sc["candump"]:
+    recorder = None
+    if sc["candump"] and shutil.which("candump") is None:
+        # a host without can-utils (--channel): python-can records the vehicle bus instead
+        import can
+        rbus = can.Bus(interface="socketcan", channel=buses["vehicle"], receive_own_messages=False)
+        rlog = can.Logger(str(d / "candump.log"))
+        recorder = (rbus, rlog, can.Notifier(rbus, [rlog], timeout=0.1))
+    elif sc["candump"]:
         before = _receivers(buses["vehicle"])
         # why nice -15 in lock-step: the log must be complete; candump reads one frame per system
         # call and, at equal priority, falls behind the batched loop until its queue overflows. In
@@ -324,6 +367,11 @@ def _run_one(spec: dict, r: dict) -> None:
             time.sleep(0.05)
             dump.send_signal(signal.SIGINT)
             _stop(dump, 5.0)
+        if recorder is not None:
+            time.sleep(0.05)
+            recorder[2].stop()
+            recorder[1].stop()
+            recorder[0].shutdown()
     extra = {k: v for k, v in plant.rt.items()}
     np.savez(d / "plant_out.npz", out_x=plant.out_x, out_u=plant.out_u, out_iref=plant.out_iref,
              out_imeas=plant.out_imeas, out_mode=plant.out_mode, out_flags=plant.out_flags,

@@ -186,7 +186,20 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
     if reason:
         raise UserError(reason)
     buses = buses or {"vcan0": 16, "vcan1": 72}
+    from . import reaper
+
     work = Path(tempfile.mkdtemp(prefix="uml-run-", dir="/tmp"))
+    reaper.watch_path(work)
+    try:
+        return _run_in(work, command, env, timeout, buses, mem)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+        reaper.unwatch_path(work)
+
+
+def _run_in(work: Path, command: str, env, timeout: float, buses: dict[str, int], mem: str) -> UmlResult:
+    from . import reaper
+
     env_file, out_file, rc_file = work / "env.sh", work / "out.txt", work / "rc.txt"
     env_lines = [f"export {k}={shlex.quote(str(v))}" for k, v in (env or {}).items()]
     env_file.write_text("\n".join(env_lines) + "\n")
@@ -195,7 +208,8 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
     init.chmod(0o755)
     uml_dir = work / "uml"
     uml_dir.mkdir()
-    host_env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "TMPDIR": _mem_dir(work, mem),
+    mem_dir = _mem_dir(work, mem)
+    host_env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "TMPDIR": mem_dir,
                 "HOME": str(work)}
     shim = ptrace_shim()
     if shim is not None:
@@ -205,8 +219,11 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
     t0 = time.monotonic()
     timed_out = False
     with open(work / "console.txt", "wb") as console:
+        # own session and process group: a terminal's Ctrl-C reaches only us, and _kill_group ends
+        # exactly the guest; the reaper kills the group should this process die without clean-up
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=console, stderr=subprocess.STDOUT,
                                 env=host_env, start_new_session=True)
+        reaper.watch_group(proc.pid)
         try:
             proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -215,15 +232,15 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
         finally:
             if proc.poll() is None:
                 _kill_group(proc)
+            _kill_group(proc)  # UML helper processes that outlived the kernel process, if any
+            reaper.unwatch_group(proc.pid)
     elapsed = time.monotonic() - t0
-    _kill_group(proc)  # UML helper processes that outlived the kernel process, if any
     text = (work / "console.txt").read_bytes().decode("utf-8", "replace").replace("\r\n", "\n")
     output = out_file.read_text(errors="replace") if out_file.exists() else ""
     try:
         rc = int(rc_file.read_text().strip())
     except (OSError, ValueError):
         rc = -1
-    shutil.rmtree(work, ignore_errors=True)
     return UmlResult(returncode=rc, console=text, output=output, elapsed_s=elapsed, timed_out=timed_out,
                      pgid=proc.pid)
 
