@@ -92,18 +92,24 @@ def prepare(params, scheme: str, road, workdir: str | Path, *, emission=None, su
     return Bench(params, scheme, road, net, nodes, wd, substeps, emission)
 
 
-def _plant_file(bench: Bench, duration: float) -> Path:
+def plant_arrays(params, road, duration: float, substeps: int = 1) -> dict:
+    """The plant node's data for ``road`` over ``duration`` s: substep matrices Phi (n, n), Gu (n,),
+    Gw (n,), road velocity w (m/s, one per substep), n_lower, m_sub, bus voltage u_bus (V)."""
     from ..simulate import _plant_matrices
-    p = bench.params
-    ts_l = 1.0 / p.sampling.rate_lower
+    ts_l = 1.0 / params.sampling.rate_lower
     n_lower = max(1, int(round(duration / ts_l)))
-    h = ts_l / bench.substeps
-    t = np.arange(n_lower * bench.substeps + 1) * h
-    w = np.ascontiguousarray(bench.road.velocity_avg(t))
-    Phi, Gu, Gw, _ = _plant_matrices(p, None, False, h)
-    path = bench.workdir / f"plant-{n_lower}.npz"
-    np.savez(path, Phi=Phi, Gu=Gu, Gw=Gw, w=w, n_lower=n_lower, m_sub=bench.substeps,
-             u_bus=p.motor.supply_voltage)
+    h = ts_l / substeps
+    t = np.arange(n_lower * substeps + 1) * h
+    w = np.ascontiguousarray(road.velocity_avg(t))
+    Phi, Gu, Gw, _ = _plant_matrices(params, None, False, h)
+    return {"Phi": Phi, "Gu": Gu, "Gw": Gw, "w": w, "n_lower": n_lower, "m_sub": substeps,
+            "u_bus": params.motor.supply_voltage}
+
+
+def _plant_file(bench: Bench, duration: float) -> Path:
+    arr = plant_arrays(bench.params, bench.road, duration, bench.substeps)
+    path = bench.workdir / f"plant-{arr['n_lower']}.npz"
+    np.savez(path, **arr)
     return path
 
 

@@ -188,7 +188,7 @@ def run(command: str, *, env: dict[str, str] | None = None, timeout: float = 120
     buses = buses or {"vcan0": 16, "vcan1": 72}
     from . import reaper
 
-    work = Path(tempfile.mkdtemp(prefix="uml-run-", dir="/tmp"))
+    work = Path(tempfile.mkdtemp(prefix="uml-run-"))      # honours TMPDIR
     reaper.watch_path(work)
     try:
         return _run_in(work, command, env, timeout, buses, mem)

@@ -22,6 +22,7 @@ COMMANDS = {
     "emit": "emit",
     "check": "check",
     "can-demo": "can_demo",
+    "can-node": "can_node",
 }
 
 
