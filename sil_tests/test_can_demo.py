@@ -46,3 +46,71 @@ def test_demo_writes_log_csv_plot_and_summary(tmp_path):
     m = js["metrics"]["peak_body_acc"]
     assert m["bus"] == m["sil_quantised"]
     assert (out / "bus.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _processes_mentioning(text: str) -> list[tuple[int, str]]:
+    """Live processes whose command line contains ``text`` (from /proc; zombies excluded)."""
+    import os
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{entry}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        if text in cmd and stat[stat.rfind(")") + 2:].split()[0] != "Z":
+            found.append((int(entry), cmd))
+    return found
+
+
+@pytest.mark.vcan
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT", "SIGKILL"])
+def test_signal_mid_run_leaves_no_uml_process_and_no_temp_folder(tmp_path, sig):
+    """Defect 10: can-demo stopped while its user-mode-linux guest runs. SIGTERM/SIGHUP/SIGINT: it
+    exits 130 after its own clean-up; SIGKILL: its watchdog kills the guest and removes the
+    temporary folders. Either way no linux.uml of the run and no folder in its TMPDIR remain."""
+    import os
+    import signal
+    import time
+
+    from codegen.canbus import uml
+    reason = uml.unavailable_reason()
+    if reason:
+        pytest.fail(reason, pytrace=False)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "REGEN_CAN_BACKEND": "uml"}
+    p = subprocess.Popen([sys.executable, "-m", "codegen", "can-demo", "--duration", "3.0",
+                          "--out", str(tmp_path / "o")], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # mid-run: the guest is up (its uml_dir lies under our TMPDIR) and a second has passed
+        while not [c for _, c in _processes_mentioning(str(tmp)) if "uml_dir=" in c]:
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() < deadline, "user-mode-linux never started"
+            time.sleep(0.1)
+        time.sleep(1.0)
+        assert p.poll() is None
+        p.send_signal(getattr(signal, sig))
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    if sig == "SIGKILL":
+        assert p.returncode == -signal.SIGKILL
+    else:
+        assert p.returncode == 130, err[-1000:]
+        assert "interrupted" in err and "Traceback" not in err
+    # the watchdog may need a moment after a SIGKILL of its parent
+    deadline = time.monotonic() + 20
+    while (_processes_mentioning(str(tmp)) or any(tmp.iterdir())) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_mentioning(str(tmp)) == []
+    assert sorted(x.name for x in tmp.iterdir()) == []
+    assert not (tmp_path / "o").exists()
