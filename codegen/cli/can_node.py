@@ -212,7 +212,8 @@ def _run_plant(args, prm) -> int:
                "road": road.name, "duration_s": road.duration, "cycles": plant.n_cycles,
                "mode": "real time" if args.realtime else "lock-step", "wall_time_s": round(wall, 3),
                "prediction_error": [float(x) for x in plant.prediction_error],
-               "metrics": {k: float(v) for k, v in m.items() if np.isscalar(v)}}
+               "metrics": {k: float(v) for k, v in m.items()
+                           if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)}}
     print(f"plant: {plant.n_cycles} cycles on {args.channel} in {wall:.2f} s; peak stroke ratio "
           f"{m['peak_stroke_ratio']:.4g}, rms body acc {m['rms_body_acc']:.4g} m/s^2")
     if out is not None:
