@@ -1,4 +1,4 @@
-"""Shared helpers of the CAN tests: an independent CRC, candump log parsing, one vcan session."""
+"""Shared helpers of the CAN tests: an independent CRC, candump logs (python-can), one vcan session."""
 
 from __future__ import annotations
 
@@ -26,15 +26,12 @@ def crc8_p01_by_division(data_id: int, payload_wo_crc: bytes) -> int:
 
 
 def read_candump(path: Path) -> list[tuple[float, str, int, bytes]]:
-    """Parse a candump -L log (``(ts) iface ID#DATA``) with plain string handling."""
-    frames = []
-    for line in Path(path).read_text().splitlines():
-        if not line.strip():
-            continue
-        ts, iface, frame = line.split()
-        ident, data = frame.split("#", 1)
-        frames.append((float(ts.strip("()")), iface, int(ident, 16), bytes.fromhex(data)))
-    return frames
+    """(timestamp s, channel, ID, data) of a candump -L log, read by python-can's ``LogReader``
+    (independent of the project's code; CAN FD lines included)."""
+    import can
+    with can.LogReader(str(path)) as reader:
+        return [(float(m.timestamp), str(m.channel), m.arbitration_id, bytes(m.data))
+                for m in reader if not m.is_error_frame]
 
 
 def databases(workdir: Path):

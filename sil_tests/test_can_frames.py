@@ -132,7 +132,9 @@ def test_frame_and_node_logic_c_build_warning_free_on_host_and_cortex_m(tmp_path
     for name, data in node_sources(net, emission).items():
         (tmp_path / name).write_bytes(data)
     extra = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"] if cc.startswith("arm") else []
-    portable = ["susp_can.c", "susp_nodes.c"]               # no OS: these go onto the ECUs
+    from codegen.canbus.nodes import PORTABLE
+    portable = list(PORTABLE)       # no OS: frame C, node logic and its frame steps go onto the ECUs
+    assert "susp_step.c" in portable
     linux = [] if cc.startswith("arm") else ["can_socket.c", "susp_ecu_main.c", "susp_drive_main.c"]
     for src in portable + linux:
         r = subprocess.run([cc, *frames.CFLAGS_STRICT, *extra, "-O2", "-I", str(tmp_path), "-c", "-o",

@@ -45,6 +45,7 @@ class Scenario:
     inject_command: dict = field(default_factory=dict)
     candump: bool = True
     duration: float | None = None      # s; default the road's
+    plant_batch: bool | None = None    # socketcan: batched raw-socket path (None: in lock-step)
 
 
 @dataclass
@@ -350,7 +351,8 @@ def _run_one(spec: dict, r: dict) -> None:
         else:
             listen = ("MotorCommand",) if replay else ("SimEnd",)   # SimEnd: own frame, never received
         plant = PlantNode(net, db, buses["vehicle"], buses["hil"], pl["Phi"], pl["Gu"], pl["Gw"],
-                          pl["w"], int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]), listen=listen)
+                          pl["w"], int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]), listen=listen,
+                          batch=sc.get("plant_batch"))
         faults = Faults(drop_sensor=[tuple(x) for x in sc["drop_sensor"]],
                         inject_sensor={int(k): v for k, v in sc["inject_sensor"].items()},
                         inject_command={int(k): v for k, v in sc["inject_command"].items()})

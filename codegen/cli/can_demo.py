@@ -45,6 +45,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", metavar="FILE",
                    help="also write the bus log to FILE; its extension (.log, .asc, .blf) picks the format")
     p.add_argument("--out", default="can-demo", help="output folder (replaced atomically; default ./can-demo)")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (files written with sha256, summary, timings) instead of text")
     add_config_argument(p)
     p.set_defaults(func=run)
 
@@ -174,6 +176,15 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(td, ignore_errors=True)
             reaper.unwatch_path(td)
         atomic_write_tree(out, files, marker="summary.json")
+    if args.json:
+        import hashlib
+        import json
+        written = {str(out / k): hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())}
+        if log_copy is not None:
+            written[str(log_copy)] = hashlib.sha256(log_copy.read_bytes()).hexdigest()
+        print(json.dumps({"command": "can-demo", "written": written, "summary": json.loads(files["summary.json"]),
+                          "warnings": []}, indent=1, sort_keys=True, default=float))
+        return 0
     print(text, end="")
     print(f"wrote {', '.join(sorted(files))} to {out}" + (f" and {log_copy}" if log_copy else ""))
     return 0

@@ -43,6 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--build-dir", metavar="DIR",
                    help="ecu/drive: where the node C is written and built (default: the user cache)")
     p.add_argument("--out", metavar="DIR", help="plant: write summary.json and plant.npz there")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object at the end (plant: its summary; ecu/drive: the node's "
+                        "report; the 'ready' line then goes to stderr)")
     add_config_argument(p)
     p.set_defaults(func=run)
 
@@ -126,8 +129,36 @@ def _exec_c_node(args, build) -> int:
     argv += ["--idle-timeout-ms", str(int(round(args.idle_timeout * 1000)))]
     sys.stdout.flush()
     sys.stderr.flush()
-    os.execv(exe, argv)          # the generated node itself, with this process's pid and stdio
-    return 0                     # not reached
+    if not args.json:
+        os.execv(exe, argv)      # the generated node itself, with this process's pid and stdio
+    return _c_node_json(args, argv)
+
+
+def _c_node_json(args, argv: list[str]) -> int:
+    """Run the C node as a child; its 'ready' line to stderr, then its report as one JSON object."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from ..canbus import reaper
+    with tempfile.TemporaryDirectory(prefix="can-node-") as td, reaper.terminate_as_interrupt():
+        rep_path = Path(args.report) if args.report else Path(td) / "report.json"
+        if not args.report:
+            argv = [*argv, "--report", str(rep_path)]
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+        try:
+            for line in p.stdout:
+                print(line.rstrip("\n"), file=sys.stderr, flush=True)
+            code = p.wait()
+        finally:
+            if p.poll() is None:
+                p.terminate()
+                p.wait()
+        rep = json.loads(rep_path.read_text()) if rep_path.exists() else {}
+    print(json.dumps({"command": "can-node", "role": args.role, "exit_code": code, "report": rep}, indent=1))
+    return code
 
 
 def _run_ctypes_node(args, net, lib_path) -> int:
@@ -146,7 +177,7 @@ def _run_ctypes_node(args, net, lib_path) -> int:
         return b
 
     def ready():
-        print("ready", flush=True)
+        print("ready", flush=True, file=sys.stderr if args.json else sys.stdout)
 
     with reaper.terminate_as_interrupt():
         try:
@@ -163,6 +194,8 @@ def _run_ctypes_node(args, net, lib_path) -> int:
     if args.report:
         from pathlib import Path
         Path(args.report).write_text(json.dumps(rep) + "\n")
+    if args.json:
+        print(json.dumps({"command": "can-node", "role": args.role, "exit_code": code, "report": rep}, indent=1))
     if code != 0:
         print(f"gen-controller can-node {args.role}: {rep['exit']}", file=sys.stderr)
     return code
@@ -214,12 +247,21 @@ def _run_plant(args, prm) -> int:
                "prediction_error": [float(x) for x in plant.prediction_error],
                "metrics": {k: float(v) for k, v in m.items()
                            if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)}}
+    written = {}
+    if out is not None:
+        import hashlib
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        files = {"summary.json": (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode(),
+                 "plant.npz": buf.getvalue()}
+        atomic_write_tree(out, files, marker="summary.json")
+        written = {str(out / k): hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())}
+    if args.json:
+        print(json.dumps({"command": "can-node", "role": "plant", "written": written, "summary": summary},
+                         indent=1, sort_keys=True))
+        return 0
     print(f"plant: {plant.n_cycles} cycles on {args.channel} in {wall:.2f} s; peak stroke ratio "
           f"{m['peak_stroke_ratio']:.4g}, rms body acc {m['rms_body_acc']:.4g} m/s^2")
     if out is not None:
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        atomic_write_tree(out, {"summary.json": (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode(),
-                                "plant.npz": buf.getvalue()}, marker="summary.json")
         print(f"wrote plant.npz, summary.json to {out}")
     return 0
