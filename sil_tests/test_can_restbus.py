@@ -136,7 +136,12 @@ codes = [plant.returncode, ecu.wait(timeout=60), drive.wait(timeout=60)]
 time.sleep(0.05)
 dump.send_signal(2)
 dump.wait(timeout=10)
-(d / "codes.json").write_text(json.dumps({"codes": codes, "plant_out": plant.stdout, "plant_err": plant.stderr}))
+t0 = time.monotonic()
+demo = subprocess.run([sys.executable, "-m", "codegen", "can-demo", "--channel", "vcan0", "--hil-channel", "vcan1",
+                       "--duration", "0.2", "--out", str(d / "demo")], capture_output=True, text=True)
+(d / "codes.json").write_text(json.dumps({"codes": codes, "plant_out": plant.stdout, "plant_err": plant.stderr,
+                                          "demo": demo.returncode, "demo_err": demo.stderr[-2000:],
+                                          "demo_s": time.monotonic() - t0}))
 '''
 
 
@@ -157,7 +162,7 @@ def test_plant_ecu_drive_as_separate_can_node_processes_give_the_can_demo_frames
            "PYTHONDONTWRITEBYTECODE": "1"}
     if "OPENBLAS_CORETYPE" in os.environ:
         env["OPENBLAS_CORETYPE"] = os.environ["OPENBLAS_CORETYPE"]
-    r = uml.run(cmd, env=env, timeout=240)
+    r = uml.run(cmd, env=env, timeout=400)
     assert r.returncode == 0 and not r.timed_out, r.output[-3000:]
     info = json.loads((tmp_path / "codes.json").read_text())
     assert info["codes"] == [0, 0, 0], info
@@ -167,6 +172,13 @@ def test_plant_ecu_drive_as_separate_can_node_processes_give_the_can_demo_frames
     drive = json.loads((tmp_path / "drive.json").read_text())
     assert ecu["exit"] == "end" and ecu["cycles"] == N_CYCLES and ecu["sensor"]["accepted"] == N_CYCLES
     assert drive["exit"] == "end" and drive["command"]["accepted"] == N_CYCLES
+    # can-demo on the existing interfaces (no ip link add: it runs as it would for a user)
+    assert info["demo"] == 0, info["demo_err"]
+    js = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert js["vcan"] == "vcan0" and js["identical_to_quantised_sil"] is True
+    assert _frames(tmp_path / "demo" / "bus.log") == _frames(res["nominal"].log)[:4 * 200] + \
+        [_frames(res["nominal"].log)[-1]]       # the first 200 cycles of the same loop, then SimEnd
+    print("can-demo --channel inside user-mode-linux:", round(info["demo_s"], 1), "s")
     # and the plant node's trajectory is the in-process SIL with the bus quantisation, bit for bit
     arr = dict(np.load(tmp_path / "plant" / "plant.npz"))
     q = reference.in_process(P, R.bump(P, duration=DURATION), bench.emission, bench.net)
