@@ -114,3 +114,63 @@ def test_signal_mid_run_leaves_no_uml_process_and_no_temp_folder(tmp_path, sig):
     assert _processes_mentioning(str(tmp)) == []
     assert sorted(x.name for x in tmp.iterdir()) == []
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--bus", "pigeon"], "--bus"),
+    (["--bus", "virtual", "--channel", "vcan0"], "--channel"),
+    (["--hil-channel", "vcan1"], "--hil-channel"),
+    (["--channel", "nosuchif0"], "--channel"),
+    (["--channel", "x" * 40], "--channel"),
+    (["--log", "bus.txt"], "--log"),
+    (["--log-format", "mf4"], "--log-format"),
+])
+def test_bad_bus_and_log_options_are_one_line_exit_2(tmp_path, args, field):
+    r = _cli(*args, "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and field in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists() and not (tmp_path / "bus.txt").exists()
+
+
+@pytest.mark.parametrize("args, field", [
+    (["plant", "--channel", "vcan0", "--bus", "pigeon"], "--bus"),
+    (["ecu", "--channel", "nosuchif0"], "--channel"),
+    (["drive", "--channel", "a", "--hil-channel", "a", "--bus", "virtual"], "--hil-channel"),
+    (["ecu", "--channel", "a", "--bus", "virtual", "--idle-timeout", "nan"], "--idle-timeout"),
+    (["ecu", "--channel", "a", "--bus", "virtual", "--out", "x"], "--out"),
+    (["plant", "--channel", "a", "--bus", "udp_multicast"], "--bus"),     # python-can's own error
+    (["pilot", "--channel", "a"], "role"),
+])
+def test_can_node_bad_options_are_one_line_exit_2(tmp_path, args, field):
+    r = subprocess.run([sys.executable, "-m", "codegen", "can-node", *args], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and field in r.stderr and "Traceback" not in r.stderr
+
+
+def test_virtual_bus_needs_no_vcan_and_stops_cleanly_on_sigterm(tmp_path):
+    """--bus virtual runs on any machine (no user-mode-linux, no vcan); SIGTERM mid-run: exit 130,
+    no temporary folder left."""
+    import os
+    import signal
+    import time
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "PATH": "/usr/bin:/bin"}    # no linux.uml lookup needed
+    p = subprocess.Popen([sys.executable, "-m", "codegen", "can-demo", "--bus", "virtual", "--duration", "30",
+                          "--out", str(tmp_path / "o")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp.glob("can-demo-*/run-00-demo/plant-*.npz")) and not list(tmp.glob("can-demo-*/plant-*.npz")):
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    deadline = time.monotonic() + 10
+    while any(tmp.iterdir()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert list(tmp.iterdir()) == []

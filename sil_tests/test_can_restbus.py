@@ -183,3 +183,30 @@ def test_plant_ecu_drive_as_separate_can_node_processes_give_the_can_demo_frames
     arr = dict(np.load(tmp_path / "plant" / "plant.npz"))
     q = reference.in_process(P, R.bump(P, duration=DURATION), bench.emission, bench.net)
     np.testing.assert_array_equal(arr["out_x"][:, :4], q.states[1:])
+
+
+def test_plant_node_uses_only_public_python_can_api():
+    """No python-can internals in the bus code: no ``can.interfaces.*`` imports, no Bus ``.socket``,
+    no ``build_can_frame`` / ``capture_message``; the interface is a parameter (not fixed)."""
+    import ast
+    import inspect
+
+    from codegen.canbus import plant_node
+    pkg = ROOT / "codegen" / "canbus"
+    for path in sorted(pkg.glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert not node.module.startswith("can."), (path.name, node.module)
+            if isinstance(node, ast.Import):
+                assert all(not a.name.startswith("can.") for a in node.names), path.name
+            if isinstance(node, ast.Attribute):
+                assert node.attr not in ("build_can_frame", "capture_message"), path.name
+                if node.attr == "socket" and isinstance(node.value, ast.Attribute):
+                    assert node.value.attr not in ("bus", "hil"), (path.name, ast.unparse(node))
+            if isinstance(node, ast.Name):
+                assert node.id not in ("build_can_frame", "capture_message"), path.name
+    sig = inspect.signature(plant_node.PlantNode)
+    assert "interface" in sig.parameters
+    src = inspect.getsource(plant_node.PlantNode.__init__)
+    assert 'interface="socketcan"' not in src.replace("interface: str = \"socketcan\"", "")
