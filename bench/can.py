@@ -160,15 +160,18 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
         t0 = time.perf_counter()
         # the lock-step speed without an observer on the bus (candump costs ~40 % under UML);
         # the tests and can-demo run with candump
+        # lockstep_public: the plant on python-can's public Bus.send/recv only (no batched raw
+        # socket), the path every non-socketcan interface takes
         res = S.run(bench, [S.Scenario("lockstep", candump=False),
                             S.Scenario("lockstep_candump", candump=True),
-                            S.Scenario("realtime", realtime=True, duration=rt_duration, candump=False)],
-                    timeout=120 + 20 * duration)
+                            S.Scenario("realtime", realtime=True, duration=rt_duration, candump=False),
+                            S.Scenario("lockstep_public", candump=False, plant_batch=False)],
+                    timeout=120 + 40 * duration)
         boot_total = time.perf_counter() - t0
         t1 = time.perf_counter()
         sil_q = reference.in_process(p, road, bench.emission, bench.net)
         sil_wall = time.perf_counter() - t1
-        ls, ls_dump, rt = res
+        ls, ls_dump, rt, ls_public = res
         cycles = int(round(duration * p.sampling.rate_upper))
         n_log = 4 * cycles          # SuspSensor, MotorCommand, SimEcuDone, MotorStatus per cycle
         same = bool((ls.sim.states == sil_q.states).all())
@@ -185,7 +188,9 @@ def closed_loop(duration: float, rt_duration: float) -> dict:
                          "target_wall_s": duration, "with_candump_wall_s": ls_dump.wall_s,
                          "with_candump_identical": bool((ls_dump.sim.states == sil_q.states).all()),
                          "with_candump_log_frames": sum(1 for _ in open(ls_dump.log)) if ls_dump.log else 0,
-                         "expected_log_frames": n_log + 1},    # + SimEnd
+                         "expected_log_frames": n_log + 1,    # + SimEnd
+                         "public_api_wall_s": ls_public.wall_s,
+                         "public_api_identical": bool((ls_public.sim.states == sil_q.states).all())},
             "realtime": {"duration_s": rt_duration, **report.rt_stats(rt.rt), "target_missed_fraction": 0.01},
         }
 
@@ -239,6 +244,9 @@ def main() -> int:
           f"{ls['with_candump_wall_s']:.1f} s wall ({ls['with_candump_wall_s'] / ls['wall_s']:.2f}x, "
           f"bit-identical: {ls['with_candump_identical']}, log {ls['with_candump_log_frames']} of "
           f"{ls['expected_log_frames']} frames)")
+    print(f"lock-step with python-can's public Bus.send/recv only (no batched raw socket): "
+          f"{ls['public_api_wall_s']:.1f} s wall ({ls['public_api_wall_s'] / ls['wall_s']:.2f}x), "
+          f"bit-identical: {ls['public_api_identical']}")
     lat = ", ".join(f"p{p} {rt[f'latency_p{p}_us']:.0f} us" for p in (50, 90, 99) if rt.get(f"latency_p{p}_us"))
     print(f"real time 1 kHz for {rt['duration_s']:g} s: {100 * rt['missed_fraction']:.1f} % missed deadlines "
           f"({rt['missed_deadlines']} of {rt['cycles']}; target < 1 %: "
