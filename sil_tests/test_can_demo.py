@@ -125,11 +125,23 @@ def test_signal_mid_run_leaves_no_uml_process_and_no_temp_folder(tmp_path, sig):
     (["--log", "bus.txt"], "--log"),
     (["--log-format", "mf4"], "--log-format"),
 ])
-def test_bad_bus_and_log_options_are_one_line_exit_2(tmp_path, args, field):
-    r = _cli(*args, "--out", str(tmp_path / "o"), cwd=tmp_path)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.count("\n") == 1 and field in r.stderr and "Traceback" not in r.stderr
+def test_bad_bus_and_log_options_are_one_line_exit_2(tmp_path, monkeypatch, capsys, args, field):
+    monkeypatch.chdir(tmp_path)
+    code, err = _main_in_process(capsys, "can-demo", *args, "--out", str(tmp_path / "o"))
+    assert code == 2, err
+    assert err.count("\n") == 1 and field in err and "Traceback" not in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "bus.txt").exists()
+
+
+def _main_in_process(capsys, *argv):
+    """(exit status, stderr) of ``gen-controller ARGV`` run in this process (the checks of the
+    options come before any work; a process per case would cost ~3 s of imports each)."""
+    from codegen.cli import main
+    try:
+        code = main(list(argv))
+    except SystemExit as e:          # argparse's own errors
+        code = e.code
+    return code, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args, field", [
@@ -141,11 +153,12 @@ def test_bad_bus_and_log_options_are_one_line_exit_2(tmp_path, args, field):
     (["plant", "--channel", "a", "--bus", "udp_multicast"], "--bus"),     # python-can's own error
     (["pilot", "--channel", "a"], "role"),
 ])
-def test_can_node_bad_options_are_one_line_exit_2(tmp_path, args, field):
-    r = subprocess.run([sys.executable, "-m", "codegen", "can-node", *args], capture_output=True, text=True,
-                       cwd=tmp_path, timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.count("\n") == 1 and field in r.stderr and "Traceback" not in r.stderr
+def test_can_node_bad_options_are_one_line_exit_2(tmp_path, monkeypatch, capsys, args, field):
+    monkeypatch.chdir(tmp_path)
+    code, err = _main_in_process(capsys, "can-node", *args)
+    assert code == 2, err
+    assert err.count("\n") == 1 and field in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_virtual_bus_needs_no_vcan_and_stops_cleanly_on_sigterm(tmp_path):

@@ -46,6 +46,8 @@ class NodeLibrary:
         L.susp_ecu_node_init.argtypes = [vp, ctypes.c_uint8, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
         L.susp_ecu_node_rx.argtypes = [vp, fp, fp]
         L.susp_ecu_node_cycle.argtypes = [vp, fp]
+        L.susp_ecu_node_cycles.argtypes = [vp]
+        L.susp_ecu_node_cycles.restype = ctypes.c_uint32
         L.susp_ecu_node_report.argtypes = [vp, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_size_t]
         L.susp_drive_node_init.argtypes = [vp, ctypes.c_int]
         L.susp_drive_node_rx.argtypes = [vp, fp, fp]
@@ -109,6 +111,10 @@ class EcuLogic(_Node):
     def cycle(self) -> list[tuple[int, object]]:
         return self._outputs(self.L.susp_ecu_node_cycle(self.state, self.out))
 
+    @property
+    def cycles(self) -> int:
+        return int(self.L.susp_ecu_node_cycles(self.state))
+
 
 class DriveLogic(_Node):
     """The motor drive's step functions (``susp_drive_node_*``)."""
@@ -128,10 +134,6 @@ class DriveLogic(_Node):
         if n == STEP_PROTOCOL:
             raise RuntimeError("bench protocol error")
         return self._outputs(n)
-
-
-def _own_filter(ids) -> list[dict]:
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
 
 
 def run_ecu(lib: NodeLibrary, bus, *, regen: bool = False, realtime: bool = False,
@@ -162,10 +164,11 @@ def run_ecu(lib: NodeLibrary, bus, *, regen: bool = False, realtime: bool = Fals
                 continue
         else:
             last_activity = now
+            before = ecu.cycles
             out = ecu.rx(msg)
             if out is None:
                 return ecu.report("end") | {"exit_code": 0}
-            if realtime and out:
+            if realtime and ecu.cycles != before:
                 next_deadline = time.monotonic() + 1.5 * cycle_s
         for _, m in out:
             bus.send(m)
