@@ -123,14 +123,26 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(vcan.unavailable_reason())
     road = R.from_params(prm, args.road, duration=args.duration)
     log_name = f"bus.{args.log_format}"
+
+    def progress(msg: str) -> None:
+        # why: the run takes 5-60 s; on a terminal say what it is doing (not in logs or pipes)
+        import sys
+        if sys.stderr.isatty() and not args.json:
+            print(f"can-demo: {msg}", file=sys.stderr, flush=True)
+
     with reaper.terminate_as_interrupt():
         td = tempfile.mkdtemp(prefix="can-demo-")
         reaper.watch_path(td)       # removed by the watchdog should this process be killed
         try:
+            progress(f"building the {args.scheme} ECU and motor-drive nodes")
             bench = S.prepare(prm, args.scheme, road, td)
+            progress(f"running {int(round(road.duration * prm.sampling.rate_upper))} cycles "
+                     f"({'real time' if args.realtime else 'lock-step'}) on "
+                     f"{ {'virtual': 'python-can virtual', 'channel': args.channel, 'host': 'host vcan', 'uml': 'vcan inside user-mode-linux'}[backend] }")
             sc = S.Scenario("demo", realtime=args.realtime, regen=args.regen, candump=True)
             res = S.run(bench, [sc], backend=backend, channels=channels,
                         timeout=120.0 + 4.0 * road.duration)[0]
+            progress("comparing with the in-process SIL; writing the log, CSV and plot")
             sil_q = reference.in_process(prm, road, bench.emission, bench.net)
             sil = reference.in_process(prm, road, bench.emission)
             db = cantools.database.load_file(str(bench.workdir / "suspension.dbc"))
