@@ -12,7 +12,8 @@ generated one: start the nodes you keep (``ecu``, ``drive``: they print ``ready`
 
 Buses: ``--channel`` (vehicle bus) and ``--hil-channel`` (the bench link between plant and drive,
 CAN FD; default ``vcan1``). python-can's ``virtual`` interface connects the nodes of one process
-only; between processes use socketcan (vcan) or ``udp_multicast``.
+only; between processes use socketcan (vcan) or ``udp_multicast`` (python-can needs msgpack for
+it; not tested here).
 """
 
 from __future__ import annotations
