@@ -10,7 +10,15 @@ import sys
 import numpy as np
 import pytest
 
-from codegen.cli import main
+from codegen.cli import main as _main
+
+
+def main(argv: list[str]) -> int:
+    """The process's exit code: argparse exits (SystemExit) on a value outside an option's choices."""
+    try:
+        return _main(argv)
+    except SystemExit as exc:
+        return exc.code
 
 JSON_KEYS = {"scheme", "road", "peak_body_acc", "rms_body_acc", "rms_body_acc_wk", "peak_stroke_ratio",
              "peak_tyre_load_ratio", "peak_force_ratio", "avg_power_regen_w", "avg_power_eq25_w",
@@ -61,7 +69,7 @@ def test_bad_scheme(capsys):
 
 
 def test_missing_design_exit_2_subprocess():
-    """Rigorous at the paper's bump energy is infeasible (NOTES 4): no design, one line, exit 2."""
+    """Rigorous at the paper's bump energy is infeasible (docs/design-notes.md#energy-to-peak-guarantee): no design, one line, exit 2."""
     p = subprocess.run([sys.executable, "-m", "codegen", "simulate", "--scheme", "S1", "--mode", "rigorous",
                         "--duration", "0.5"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2

@@ -23,6 +23,7 @@ COMMANDS = {
     "check": "check",
     "can-demo": "can_demo",
     "can-node": "can_node",
+    "config": "config",
 }
 
 

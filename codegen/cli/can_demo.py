@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import DEMO_ROADS, SCHEMES, Choices, add_choice, add_json_argument
 
 BUSES = ("socketcan", "virtual")
 LOG_FORMATS = ("log", "asc", "blf")
@@ -25,29 +26,31 @@ LOG_FORMATS = ("log", "asc", "blf")
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("can-demo", help="closed loop over CAN (vcan, your interfaces or python-can virtual)")
-    p.add_argument("--scheme", default="S1", choices=("S1", "S2", "S3"), help="design (default S1)")
-    p.add_argument("--road", default="bump", choices=("bump", "iso8608"), help="road (default bump)")
+    add_choice(p, "--scheme", SCHEMES, "one of %(choices)s (default: %(default)s)", default="S1")
+    add_choice(p, "--road", DEMO_ROADS, "one of %(choices)s (default: %(default)s)", default="bump")
     p.add_argument("--duration", type=float, help="s (default: bump 3 s, iso8608 params.road.duration)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the plant by the wall clock at the upper rate (default: lock-step)")
     p.add_argument("--regen", action="store_true", help="ECU requests REGEN_ONLY instead of ACTIVE")
-    p.add_argument("--bus", default="socketcan", choices=BUSES,
-                   help="socketcan (default: vcan on this host or inside user-mode-linux, or --channel) "
-                        "or virtual (python-can's in-process bus; no vcan needed)")
+    p.add_argument("--design", metavar="FILE", help="design file (synth --save) for the ECU instead of the default")
+    add_choice(p, "--bus", Choices("codegen.cli.can_demo:BUSES"),
+               "one of %(choices)s (default: %(default)s): socketcan = vcan on this host or inside "
+               "user-mode-linux, or the interfaces of --channel; virtual = python-can's in-process "
+               "bus, no vcan needed", default="socketcan")
     p.add_argument("--channel", metavar="IF",
                    help="existing SocketCAN interface of the vehicle bus (e.g. vcan0, can0); no root "
-                        "needed (README: host setup)")
+                        "needed (README: 'CAN demo on your own host')")
     p.add_argument("--hil-channel", metavar="IF", default=None,
                    help="existing CAN FD interface (MTU 72) of the bench link, with --channel "
                         "(default vcan1)")
-    p.add_argument("--log-format", default="log", choices=LOG_FORMATS,
-                   help="format of the bus log in --out: candump .log (default), Vector .asc or .blf")
+    add_choice(p, "--log-format", Choices("codegen.cli.can_demo:LOG_FORMATS"),
+               "bus log in --out, one of %(choices)s (default: %(default)s): candump .log, Vector "
+               ".asc or .blf (python-can's writers)", default="log")
     p.add_argument("--log", metavar="FILE",
                    help="also write the bus log to FILE; its extension (.log, .asc, .blf) picks the format")
     p.add_argument("--out", default="can-demo", help="output folder (replaced atomically; default ./can-demo)")
-    p.add_argument("--json", action="store_true",
-                   help="print one JSON object (files written with sha256, summary, timings) instead of text")
     add_config_argument(p)
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -56,8 +59,9 @@ def check_channel(name: str, field: str) -> str:
     import socket
 
     from ..errors import ConfigError
+    from .options import shown
     if not name or len(name) > 15 or "/" in name or "\0" in name:
-        raise ConfigError(field, name, "a network interface name (at most 15 characters), e.g. vcan0")
+        raise ConfigError(field, shown(name), "a network interface name (at most 15 characters), e.g. vcan0")
     try:
         socket.if_nametoindex(name)
     except OSError:
@@ -84,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
     import os
     import shutil
     import tempfile
-    from pathlib import Path
 
     import cantools
 
@@ -94,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
     from ..fsutil import atomic_write_tree, check_output_dir
     from ..simulate import metrics
     from ..canbus import dbc, reaper, reference, report, scenario as S, vcan
+    from .output import Run
+
+    run_ = Run("can-demo", args.json)
 
     if args.scheme not in ("S1", "S2", "S3"):
         raise ConfigError("--scheme", args.scheme, "allowed one of S1, S2, S3")
@@ -113,6 +119,11 @@ def run(args: argparse.Namespace) -> int:
     log_copy = _check_log_path(args.log) if args.log else None
     out = check_output_dir(args.out, "--out", "summary.json")  # before the scenario runs
     prm = P.load(args.config)
+    emission = None  # --design: render it before any bus is set up (a bad file fails first)
+    if args.design is not None:
+        from ..designs import load_design
+        from ..emit import build
+        emission = build(prm, args.scheme, design=load_design(args.design, prm))
     if args.bus == "virtual":
         backend = "virtual"
     elif channels is not None:
@@ -121,36 +132,27 @@ def run(args: argparse.Namespace) -> int:
         backend = vcan.backend()
         if backend is None:
             raise UserError(vcan.unavailable_reason())
+    where = {"host": "host vcan", "uml": "user-mode-linux", "channel": channels and channels["vehicle"],
+             "virtual": "python-can virtual"}[backend]
     road = R.from_params(prm, args.road, duration=args.duration)
     log_name = f"bus.{args.log_format}"
-
-    def progress(msg: str) -> None:
-        # why: the run takes 5-60 s; on a terminal say what it is doing (not in logs or pipes)
-        import sys
-        if sys.stderr.isatty() and not args.json:
-            print(f"can-demo: {msg}", file=sys.stderr, flush=True)
-
     with reaper.terminate_as_interrupt():
         td = tempfile.mkdtemp(prefix="can-demo-")
         reaper.watch_path(td)       # removed by the watchdog should this process be killed
         try:
-            progress(f"building the {args.scheme} ECU and motor-drive nodes")
-            bench = S.prepare(prm, args.scheme, road, td)
-            progress(f"running {int(round(road.duration * prm.sampling.rate_upper))} cycles "
-                     f"({'real time' if args.realtime else 'lock-step'}) on "
-                     f"{ {'virtual': 'python-can virtual', 'channel': args.channel, 'host': 'host vcan', 'uml': 'vcan inside user-mode-linux'}[backend] }")
+            with run_.phase("build", "generating and compiling the ECU and drive nodes"):
+                bench = S.prepare(prm, args.scheme, road, td, emission=emission)
             sc = S.Scenario("demo", realtime=args.realtime, regen=args.regen, candump=True)
-            res = S.run(bench, [sc], backend=backend, channels=channels,
-                        timeout=120.0 + 4.0 * road.duration)[0]
-            progress("comparing with the in-process SIL; writing the log, CSV and plot")
-            sil_q = reference.in_process(prm, road, bench.emission, bench.net)
-            sil = reference.in_process(prm, road, bench.emission)
+            with run_.phase("bus", f"running {args.scheme} on {road.name} over {where}"):
+                res = S.run(bench, [sc], backend=backend, channels=channels,
+                            timeout=120.0 + 4.0 * road.duration)[0]
+            with run_.phase("reference", "in-process SIL references"):
+                sil_q = reference.in_process(prm, road, bench.emission, bench.net)
+                sil = reference.in_process(prm, road, bench.emission)
             db = cantools.database.load_file(str(bench.workdir / "suspension.dbc"))
             harness = cantools.database.load_file(str(bench.workdir / "harness.dbc"))
             mb, mq, ms = metrics(res.sim), metrics(sil_q), metrics(sil)
             identical = (not args.realtime and bool((res.sim.states == sil_q.states).all()))
-            where = {"host": "host vcan", "uml": "user-mode-linux", "channel": f"{channels and channels['vehicle']}",
-                     "virtual": "python-can virtual"}[res.backend]
             extra = {"scheme": args.scheme, "road": road.name, "duration_s": road.duration,
                      "mode": "real time" if args.realtime else "lock-step",
                      "bus": args.bus, "vcan": where,
@@ -188,15 +190,10 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(td, ignore_errors=True)
             reaper.unwatch_path(td)
         atomic_write_tree(out, files, marker="summary.json")
-    if args.json:
-        import hashlib
-        import json
-        written = {str(out / k): hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())}
-        if log_copy is not None:
-            written[str(log_copy)] = hashlib.sha256(log_copy.read_bytes()).hexdigest()
-        print(json.dumps({"command": "can-demo", "written": written, "summary": json.loads(files["summary.json"]),
-                          "warnings": []}, indent=1, sort_keys=True, default=float))
-        return 0
-    print(text, end="")
-    print(f"wrote {', '.join(sorted(files))} to {out}" + (f" and {log_copy}" if log_copy else ""))
+    run_.wrote_tree(out, files)
+    human = f"{text}wrote {', '.join(sorted(files))} to {out}"
+    if log_copy is not None:
+        run_.wrote(log_copy)
+        human += f" and {log_copy}"
+    run_.finish({"out": str(out), **js}, human)
     return 0

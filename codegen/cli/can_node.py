@@ -21,8 +21,18 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
+from .options import DEMO_ROADS, SCHEMES, Choices, add_choice, add_json_argument
 
 ROLES = ("plant", "ecu", "drive")
+
+
+def __getattr__(name: str):
+    # INTERFACES: python-can's interface names, read only when argparse checks --bus (importing
+    # python-can for every gen-controller call would cost its start-up)
+    if name == "INTERFACES":
+        import can
+        return tuple(sorted(can.VALID_INTERFACES))
+    raise AttributeError(name)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,10 +41,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--channel", required=True, metavar="IF", help="vehicle bus (e.g. vcan0, can0)")
     p.add_argument("--hil-channel", default="vcan1", metavar="IF",
                    help="bench link between plant and drive, CAN FD (default vcan1)")
-    p.add_argument("--bus", default="socketcan", metavar="INTERFACE",
-                   help="python-can interface (default socketcan; e.g. virtual, udp_multicast)")
-    p.add_argument("--scheme", default="S1", choices=("S1", "S2", "S3"), help="design of ecu/drive (default S1)")
-    p.add_argument("--road", default="bump", choices=("bump", "iso8608"), help="plant: road (default bump)")
+    add_choice(p, "--bus", Choices("codegen.cli.can_node:INTERFACES"),
+               "python-can interface (default: %(default)s; e.g. virtual, udp_multicast, pcan, kvaser)",
+               default="socketcan", metavar="INTERFACE")
+    add_choice(p, "--scheme", SCHEMES, "design of ecu/drive, one of %(choices)s (default: %(default)s)",
+               default="S1")
+    add_choice(p, "--road", DEMO_ROADS, "plant: road, one of %(choices)s (default: %(default)s)", default="bump")
     p.add_argument("--duration", type=float, help="plant: s (default: bump 3 s, iso8608 params.road.duration)")
     p.add_argument("--realtime", action="store_true", help="wall-clock paced (every node must agree)")
     p.add_argument("--regen", action="store_true", help="ecu: request REGEN_ONLY instead of ACTIVE")
@@ -44,10 +56,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--build-dir", metavar="DIR",
                    help="ecu/drive: where the node C is written and built (default: the user cache)")
     p.add_argument("--out", metavar="DIR", help="plant: write summary.json and plant.npz there")
-    p.add_argument("--json", action="store_true",
-                   help="print one JSON object at the end (plant: its summary; ecu/drive: the node's "
-                        "report; the 'ready' line then goes to stderr)")
     add_config_argument(p)
+    add_json_argument(p)    # ecu/drive: the node's report; their 'ready' line then goes to stderr
     p.set_defaults(func=run)
 
 
@@ -158,8 +168,16 @@ def _c_node_json(args, argv: list[str]) -> int:
                 p.terminate()
                 p.wait()
         rep = json.loads(rep_path.read_text()) if rep_path.exists() else {}
-    print(json.dumps({"command": "can-node", "role": args.role, "exit_code": code, "report": rep}, indent=1))
+    _finish(args, {"role": args.role, "exit_code": code, "report": rep})
     return code
+
+
+def _finish(args, result: dict, human: str | None = None, written=()) -> None:
+    from .output import Run
+    run_ = Run("can-node", args.json)
+    for path in written:
+        run_.wrote(path)
+    run_.finish(result, human)
 
 
 def _run_ctypes_node(args, net, lib_path) -> int:
@@ -196,7 +214,7 @@ def _run_ctypes_node(args, net, lib_path) -> int:
         from pathlib import Path
         Path(args.report).write_text(json.dumps(rep) + "\n")
     if args.json:
-        print(json.dumps({"command": "can-node", "role": args.role, "exit_code": code, "report": rep}, indent=1))
+        _finish(args, {"role": args.role, "exit_code": code, "report": rep})
     if code != 0:
         print(f"gen-controller can-node {args.role}: {rep['exit']}", file=sys.stderr)
     return code
@@ -248,21 +266,17 @@ def _run_plant(args, prm) -> int:
                "prediction_error": [float(x) for x in plant.prediction_error],
                "metrics": {k: float(v) for k, v in m.items()
                            if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)}}
-    written = {}
+    written = []
+    human = (f"plant: {plant.n_cycles} cycles on {args.channel} in {wall:.2f} s; peak stroke ratio "
+             f"{m['peak_stroke_ratio']:.4g}, rms body acc {m['rms_body_acc']:.4g} m/s^2")
     if out is not None:
-        import hashlib
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         files = {"summary.json": (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode(),
                  "plant.npz": buf.getvalue()}
         atomic_write_tree(out, files, marker="summary.json")
-        written = {str(out / k): hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())}
-    if args.json:
-        print(json.dumps({"command": "can-node", "role": "plant", "written": written, "summary": summary},
-                         indent=1, sort_keys=True))
-        return 0
-    print(f"plant: {plant.n_cycles} cycles on {args.channel} in {wall:.2f} s; peak stroke ratio "
-          f"{m['peak_stroke_ratio']:.4g}, rms body acc {m['rms_body_acc']:.4g} m/s^2")
-    if out is not None:
-        print(f"wrote plant.npz, summary.json to {out}")
+        written = [out / k for k in sorted(files)]
+        human += f"\nwrote plant.npz, summary.json to {out}"
+    summary.pop("role")
+    _finish(args, {"role": "plant", **summary}, human, written)
     return 0

@@ -23,7 +23,7 @@ from .verify import Verification, verify
 MODES = ("paper", "rigorous", "hinf", "printed")
 
 MODE_GUARANTEES = {
-    "paper": ("heuristic (NOTES 5): gamma^2 on the w block of the bounded-real LMI and the lumped "
+    "paper": ("heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w block of the bounded-real LMI and the lumped "
               "peak LMI with corner I bound only ||T_z4||_g < gamma; this reproduces the paper's "
               "behaviour but guarantees nothing about the constraints for the bump"),
     "rigorous": ("guarantee: |z4_i(t)| <= 1 for every road velocity input with int(w^2 dt) <= rho "
@@ -108,7 +108,7 @@ def _solver_info(sol: LmiSolution) -> dict:
 
 
 def envelope(params: Params, scheme: str) -> tuple[Envelope, LmiSolution]:
-    """Guaranteed envelope (NOTES 4) for the configured peak form and pole region."""
+    """Guaranteed envelope (docs/design-notes.md#energy-to-peak-guarantee) for the configured peak form and pole region."""
     ds = params.design
     sp = scale_plant(plant(params, scheme), scaling_for(params))
     sol, status = solve_envelope(sp, peak_form=ds.peak_form, region=ds.pole_region, solver=ds.solver,
@@ -156,7 +156,7 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         notes.append("closed-loop pole region imposed (design.pole_region): disk r = "
                      f"{ds.pole_region.disk_radius:.1f} rad/s, decay {ds.pole_region.min_decay:g} 1/s, "
                      f"sector {ds.pole_region.max_angle_deg:g} deg; it makes the design unique "
-                     "where the unconstrained optimum is degenerate (NOTES 6) and keeps it samplable")
+                     "where the unconstrained optimum is degenerate (docs/design-notes.md#invariant-point) and keeps it samplable")
     if design_envelope:
         if mode != "rigorous":
             raise ConfigError("--design-envelope", True, "allowed only with --mode rigorous")
@@ -211,25 +211,38 @@ def _verified(params: Params, scheme: str, mode: str, p: Plant, ctrl: StateSpace
 
 
 def from_controller(params: Params, scheme: str, mode: str, controller: StateSpace, gamma: float,
-                    source: str, solver: dict | None = None) -> Design:
-    """A Design from a recorded controller (e.g. the ``controller`` of a committed manifest).
+                    source: str, solver: dict | None = None, *, rho: float | None = None,
+                    envelope: Envelope | None = None) -> Design:
+    """A Design from a given controller (e.g. the ``controller`` of a design file).
 
     The controller is verified exactly like a fresh one (closed-loop stability, H-infinity norm
-    <= gamma within ``design.hinf_tolerance``, rigorous peaks), from its own closed loop; ``gamma``
-    is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in the
-    controller (another BLAS kernel or solver release moves it, S3's by 20-40 %), so a
+    <= gamma within ``design.hinf_tolerance``, rigorous peaks at ``rho``), from its own closed loop;
+    ``gamma`` is the LMI bound recorded with it. Why: the LMI optimum is unique in gamma but not in
+    the controller (another BLAS kernel or solver release moves it, S3's by 20-40 %), so a
     recorded design is what makes generated code byte-reproducible across machines.
+
+    Parameters
+    ----------
+    rho : road energy (m^2/s) of the peak bounds; default ``params.rho`` (an envelope design has
+        its own, smaller rho).
+    envelope : the guaranteed envelope recorded with a ``--design-envelope`` design.
+
+    Raises
+    ------
+    VerificationError : the controller does not verify (message names scheme and mode, not a file:
+        :func:`codegen.designs.load_design` adds the file).
     """
     if scheme not in SCHEMES:
         raise ConfigError("--scheme", scheme, "allowed one of " + ", ".join(SCHEMES))
     if mode not in MODES:
         raise ConfigError("--mode", mode, "allowed one of " + ", ".join(MODES))
     p = plant(params, scheme)
-    rho = params.rho
+    rho = params.rho if rho is None else float(rho)
     ver = _verified(params, scheme, mode, p, controller, rho, float(gamma), float("nan"))
     return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(gamma), controller=controller,
                   verification=ver, current_loop=design_current_loop(params),
                   solver=solver or {"name": "recorded", "source": source}, split_condition=float("nan"),
+                  envelope=envelope,
                   notes=(MODE_GUARANTEES[mode], f"controller from {source}, verified again"))
 
 
