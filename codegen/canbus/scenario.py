@@ -114,6 +114,14 @@ def _plant_file(bench: Bench, duration: float) -> Path:
     return path
 
 
+def _fresh_run_dir(bench: Bench, i: int, sc: Scenario) -> Path:
+    d = bench.workdir / f"run-{i:02d}-{sc.name}"
+    d.mkdir(parents=True, exist_ok=True)
+    for f in d.iterdir():
+        f.unlink()
+    return d
+
+
 def _python() -> str:
     return os.path.realpath(sys.executable)
 
@@ -130,8 +138,14 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
     from . import uml, vcan
 
     if backend == "virtual":
-        from . import virtual
-        return virtual.run(bench, scenarios, timeout=timeout)
+        from . import nodes, virtual
+        lib = nodes.build_library(bench.net, bench.emission, bench.workdir / "nodes")
+        for i, sc in enumerate(scenarios):
+            d = _fresh_run_dir(bench, i, sc)
+            duration = sc.duration if sc.duration is not None else bench.road.duration
+            virtual.run_one(bench, sc, d, _plant_file(bench, duration), lib, timeout)
+        (bench.workdir / "backend.txt").write_text("virtual")
+        return collect(bench, scenarios)
     if backend == "channel" and not channels:
         raise ValueError("backend 'channel' needs channels")
     backend = backend or vcan.backend()
@@ -140,10 +154,7 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
     root = Path(__file__).resolve().parents[2]
     runs = []
     for i, sc in enumerate(scenarios):
-        d = bench.workdir / f"run-{i:02d}-{sc.name}"
-        d.mkdir(parents=True, exist_ok=True)
-        for f in d.iterdir():
-            f.unlink()
+        d = _fresh_run_dir(bench, i, sc)
         duration = sc.duration if sc.duration is not None else bench.road.duration
         runs.append({"scenario": asdict(sc), "dir": str(d), "plant": str(_plant_file(bench, duration))})
     spec = {"runs": runs, "ecu": str(bench.nodes.ecu), "drive": str(bench.nodes.drive),

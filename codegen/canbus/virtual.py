@@ -8,8 +8,9 @@ vehicle frame with python-can's writer (``can.Logger``, candump format). The loc
 fixes the order of the vehicle frames, so the log equals the vcan run's frame for frame (IDs and
 payloads; timestamps differ).
 
-The run writes the same files as a vcan session (``plant_out.npz``, ``info.json``, ``ecu.json``,
-``drive.json``, ``candump.log``), so :func:`.scenario.collect` reads them unchanged.
+:func:`run_one` writes the same files as a vcan session (``plant_out.npz``, ``info.json``,
+``ecu.json``, ``drive.json``, ``candump.log``), so :func:`.scenario.collect` reads them unchanged
+(:func:`.scenario.run` with ``backend="virtual"`` drives it).
 """
 
 from __future__ import annotations
@@ -28,24 +29,11 @@ def _channels(tag: str) -> tuple[str, str]:
     return (f"{VEHICLE}", f"{HIL}") if not tag else (f"{VEHICLE}-{tag}", f"{HIL}-{tag}")
 
 
-def run(bench, scenarios, *, timeout: float = 300.0, tag: str = ""):
-    """Run ``scenarios`` on virtual buses; returns :func:`.scenario.collect` of them."""
-    from . import nodes, scenario as S
+def run_one(bench, sc, d: Path, plant_file: Path, lib_path: Path, timeout: float, tag: str = "") -> None:
+    """Run scenario ``sc`` of ``bench`` on virtual buses; write its files into ``d``.
 
-    lib_path = nodes.build_library(bench.net, bench.emission, bench.workdir / "nodes")
-    for i, sc in enumerate(scenarios):
-        d = bench.workdir / f"run-{i:02d}-{sc.name}"
-        d.mkdir(parents=True, exist_ok=True)
-        for f in d.iterdir():
-            f.unlink()
-        duration = sc.duration if sc.duration is not None else bench.road.duration
-        plant_file = S._plant_file(bench, duration)
-        _run_one(bench, sc, d, plant_file, lib_path, timeout, tag)
-    (bench.workdir / "backend.txt").write_text("virtual")
-    return S.collect(bench, scenarios)
-
-
-def _run_one(bench, sc, d: Path, plant_file: Path, lib_path: Path, timeout: float, tag: str) -> None:
+    ``plant_file``: the plant's data (``.npz`` of :func:`.scenario.plant_arrays`); ``lib_path``:
+    the node library (:func:`.nodes.build_library`); ``timeout``: s, bound of every wait."""
     import can
     import cantools
 

@@ -46,6 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                default="socketcan", metavar="INTERFACE")
     add_choice(p, "--scheme", SCHEMES, "design of ecu/drive, one of %(choices)s (default: %(default)s)",
                default="S1")
+    p.add_argument("--design", metavar="FILE", help="ecu/drive: design file (synth --save) instead of the default")
     add_choice(p, "--road", DEMO_ROADS, "plant: road, one of %(choices)s (default: %(default)s)", default="bump")
     p.add_argument("--duration", type=float, help="plant: s (default: bump 3 s, iso8608 params.road.duration)")
     p.add_argument("--realtime", action="store_true", help="wall-clock paced (every node must agree)")
@@ -82,6 +83,8 @@ def _check(args) -> None:
         raise ConfigError("--out", args.out, "only for the plant node")
     if args.role == "plant" and args.report:
         raise ConfigError("--report", args.report, "only for ecu and drive")
+    if args.role == "plant" and args.design:
+        raise ConfigError("--design", args.design, "only for ecu and drive (the plant has no controller)")
 
 
 def _build(args, prm):
@@ -95,7 +98,11 @@ def _build(args, prm):
     d = Path(args.build_dir) if args.build_dir else cache_dir() / f"can-node-{args.scheme}"
     d.mkdir(parents=True, exist_ok=True)
     net = dbc.network(prm)
-    em = emit.build(prm, args.scheme)
+    if args.design is not None:
+        from ..designs import load_design
+        em = emit.build(prm, args.scheme, design=load_design(args.design, prm))
+    else:
+        em = emit.build(prm, args.scheme)
     with open(d / ".lock", "w") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)      # the ecu and the drive may start together
         if args.bus == "socketcan":
