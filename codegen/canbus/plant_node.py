@@ -149,15 +149,21 @@ class PlantNode:
         self.batch = (interface == "socketcan") if batch is None else bool(batch)
         self.link = None
         self.hil = None
-        if self.batch:
-            import socket
-            self.link = BatchSocket([HIL["actuate_id"]], timeout_s)
-            self.if_vehicle = socket.if_nametoindex(vehicle_bus)
-            self.if_hil = socket.if_nametoindex(hil_bus)
-        else:
-            self.hil = can.Bus(interface=interface, channel=hil_bus, fd=True, receive_own_messages=False,
-                               can_filters=[{"can_id": HIL["actuate_id"], "can_mask": 0x7FF,
-                                             "extended": False}], **kw)
+        try:
+            if self.batch:
+                import socket
+                self.link = BatchSocket([HIL["actuate_id"]], timeout_s)
+                self.if_vehicle = socket.if_nametoindex(vehicle_bus)
+                self.if_hil = socket.if_nametoindex(hil_bus)
+            else:
+                self.hil = can.Bus(interface=interface, channel=hil_bus, fd=True, receive_own_messages=False,
+                                   can_filters=[{"can_id": HIL["actuate_id"], "can_mask": 0x7FF,
+                                                 "extended": False}], **kw)
+        except BaseException:
+            self.bus.shutdown()          # the vehicle bus is open: leave nothing half made
+            if self.link is not None:
+                self.link.close()
+            raise
         self._prediction_maps()
         self.sensor_msg = db.get_message_by_name("SuspSensor")
         sm = net.message("SuspSensor")

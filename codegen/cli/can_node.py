@@ -12,8 +12,8 @@ generated one: start the nodes you keep (``ecu``, ``drive``: they print ``ready`
 
 Buses: ``--channel`` (vehicle bus) and ``--hil-channel`` (the bench link between plant and drive,
 CAN FD; default ``vcan1``). python-can's ``virtual`` interface connects the nodes of one process
-only; between processes use socketcan (vcan) or ``udp_multicast`` (python-can needs msgpack for
-it; not tested here).
+only; between processes use socketcan (vcan). (``udp_multicast`` mixes the two buses: both groups
+share python-can's default port; examples/can_demo.md.)
 """
 
 from __future__ import annotations
@@ -111,8 +111,6 @@ def _build(args, prm):
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
-
     from .. import params as P
     from ..errors import UserError
 
@@ -125,10 +123,38 @@ def run(args: argparse.Namespace) -> int:
         if build is not None:
             return _exec_c_node(args, build)
         return _run_ctypes_node(args, net, lib)
-    except (can.CanError, can.CanInterfaceNotImplementedError) as e:
-        # python-can's own words: a missing driver or package, a busy or absent channel
-        msg = " ".join(str(e).split())[:300]
-        raise UserError(f"--bus {args.bus} --channel {args.channel}: cannot use the bus: {msg}") from None
+    except BusOpenError as e:
+        raise UserError(f"--bus {args.bus} --channel {e.channel}: cannot use the bus: {e}") from None
+
+
+class BusOpenError(Exception):
+    """A python-can bus could not be made (python-can's own words: a missing driver or package, an
+    unknown or busy channel, an unresolvable address)."""
+
+    def __init__(self, channel: str, exc: BaseException):
+        super().__init__(" ".join(str(exc).split())[:300] or type(exc).__name__)
+        self.channel = channel
+
+
+def _open(make, channel: str):
+    """``make()`` (a python-can Bus, or an object that opens some), bus errors as BusOpenError."""
+    import gc
+    import logging
+
+    import can
+    try:
+        return make()
+    except (can.CanError, OSError, ValueError) as e:
+        err = BusOpenError(channel, e)
+        # the half-made Bus dies with the traceback; python-can's __del__ would then log "was not
+        # properly shut down" on stderr after our one-line error: drop it quietly here
+        logging.disable(logging.WARNING)
+        try:
+            e.__traceback__ = None
+            gc.collect()
+        finally:
+            logging.disable(logging.NOTSET)
+    raise err from None
 
 
 def _exec_c_node(args, build) -> int:
@@ -198,7 +224,8 @@ def _run_ctypes_node(args, net, lib_path) -> int:
     opened = []
 
     def bus(channel, **kw):
-        b = can.Bus(interface=args.bus, channel=channel, receive_own_messages=False, **kw)
+        b = _open(lambda: can.Bus(interface=args.bus, channel=channel, receive_own_messages=False, **kw),
+                  channel)
         opened.append(b)
         return b
 
@@ -245,9 +272,11 @@ def _run_plant(args, prm) -> int:
     db = dbc.database(net)          # the plant encodes SuspSensor with cantools
     pl = S.plant_arrays(prm, road, road.duration)
     with reaper.terminate_as_interrupt():
-        plant = PlantNode(net, db, args.channel, args.hil_channel, pl["Phi"], pl["Gu"], pl["Gw"], pl["w"],
-                          int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]),
-                          listen=("MotorCommand",) if args.realtime else ("SimEnd",), interface=args.bus)
+        plant = _open(lambda: PlantNode(net, db, args.channel, args.hil_channel, pl["Phi"], pl["Gu"], pl["Gw"],
+                                        pl["w"], int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]),
+                                        listen=("MotorCommand",) if args.realtime else ("SimEnd",),
+                                        interface=args.bus),
+                      f"{args.channel}/{args.hil_channel}")
         try:
             t0 = time.perf_counter()
             if args.realtime:
