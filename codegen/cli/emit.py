@@ -44,14 +44,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
-    from ..emit import build
     from ..errors import ConfigError
     from ..fsutil import check_output_dir
     from .output import Run
 
     run = Run("emit", args.json)
     check_output_dir(args.out, "--out")  # fail before the (slower) design
-    prm = P.load(args.config)
+    prm = P.load(args.config)            # and before the heavy imports
+    from ..emit import build
     design = None
     if args.design is not None:
         from ..designs import load_design
