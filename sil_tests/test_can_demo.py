@@ -105,9 +105,9 @@ def test_signal_mid_run_leaves_no_uml_process_and_no_temp_folder(tmp_path, sig):
             p.wait()
     if sig == "SIGKILL":
         assert p.returncode == -signal.SIGKILL
-    else:
-        assert p.returncode == 130, err[-1000:]
-        assert "interrupted" in err and "Traceback" not in err
+    else:       # handled like Ctrl-C; the exit status names the signal (128 + n)
+        assert p.returncode == 128 + getattr(signal, sig), err[-1000:]
+        assert f"interrupted by {sig}" in err and "Traceback" not in err
     # the watchdog may need a moment after a SIGKILL of its parent
     deadline = time.monotonic() + 20
     while (_processes_mentioning(str(tmp)) or any(tmp.iterdir())) and time.monotonic() < deadline:
@@ -163,7 +163,7 @@ def test_can_node_bad_options_are_one_line_exit_2(tmp_path, monkeypatch, capsys,
 
 
 def test_virtual_bus_needs_no_vcan_and_stops_cleanly_on_sigterm(tmp_path):
-    """--bus virtual runs on any machine (no user-mode-linux, no vcan); SIGTERM mid-run: exit 130,
+    """--bus virtual runs on any machine (no user-mode-linux, no vcan); SIGTERM mid-run: exit 143,
     no temporary folder left."""
     import os
     import signal
@@ -182,8 +182,8 @@ def test_virtual_bus_needs_no_vcan_and_stops_cleanly_on_sigterm(tmp_path):
     time.sleep(1.0)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
+    assert p.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted by SIGTERM" in err and "Traceback" not in err
     deadline = time.monotonic() + 10
     while any(tmp.iterdir()) and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -83,8 +83,12 @@ def watchdog_pid() -> int | None:
 @contextlib.contextmanager
 def terminate_as_interrupt():
     """SIGTERM and SIGHUP raise KeyboardInterrupt in the main thread while the block runs (so the
-    same ``finally`` clean-up runs as on Ctrl-C); the previous handlers come back afterwards."""
-    if threading.current_thread() is not threading.main_thread():
+    same ``finally`` clean-up runs as on Ctrl-C); the previous handlers come back afterwards.
+
+    Only where nobody handles them yet: under ``gen-controller`` (codegen.cli.main raises its own
+    KeyboardInterrupt subclass and exits 128 + n) this is a no-op; it matters for library callers."""
+    if threading.current_thread() is not threading.main_thread() or any(
+            signal.getsignal(s) not in (signal.SIG_DFL, None) for s in (signal.SIGTERM, signal.SIGHUP)):
         yield
         return
 
