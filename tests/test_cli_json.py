@@ -245,6 +245,16 @@ def test_can_demo_json(tmp_path):
     assert {"build", "bus", "reference"} <= set(obj["timings_s"])
 
 
+def test_can_node_json(tmp_path):
+    """An ECU node alone on python-can's virtual bus (the node C through ctypes): no traffic, so it
+    ends at its idle timeout with exit 3, and --json prints its report as one object."""
+    obj = run_json("can-node", "ecu", "--bus", "virtual", "--channel", "nobody-here", "--idle-timeout", "0.3",
+                   "--build-dir", str(tmp_path / "build"), rc=3)
+    assert obj["command"] == "can-node" and obj["role"] == "ecu" and obj["exit_code"] == 3
+    assert obj["report"]["node"] == "SUSP_ECU" and obj["report"]["exit"] == "idle timeout"
+    assert obj["report"]["cycles"] == 0 and obj["written"] == []
+
+
 def test_every_subcommand_has_json():
     """No subcommand without --json (a new one must add it, and a test above)."""
     import argparse
@@ -264,5 +274,5 @@ def test_every_subcommand_has_json():
         names.append(name)
         assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
     tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
-              "can-demo", "fmu"}
+              "can-demo", "can-node", "fmu"}
     assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"

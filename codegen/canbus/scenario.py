@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -44,6 +45,7 @@ class Scenario:
     inject_command: dict = field(default_factory=dict)
     candump: bool = True
     duration: float | None = None      # s; default the road's
+    plant_batch: bool | None = None    # socketcan: batched raw-socket path (None: in lock-step)
 
 
 @dataclass
@@ -91,19 +93,33 @@ def prepare(params, scheme: str, road, workdir: str | Path, *, emission=None, su
     return Bench(params, scheme, road, net, nodes, wd, substeps, emission)
 
 
-def _plant_file(bench: Bench, duration: float) -> Path:
+def plant_arrays(params, road, duration: float, substeps: int = 1) -> dict:
+    """The plant node's data for ``road`` over ``duration`` s: substep matrices Phi (n, n), Gu (n,),
+    Gw (n,), road velocity w (m/s, one per substep), n_lower, m_sub, bus voltage u_bus (V)."""
     from ..simulate import _plant_matrices
-    p = bench.params
-    ts_l = 1.0 / p.sampling.rate_lower
+    ts_l = 1.0 / params.sampling.rate_lower
     n_lower = max(1, int(round(duration / ts_l)))
-    h = ts_l / bench.substeps
-    t = np.arange(n_lower * bench.substeps + 1) * h
-    w = np.ascontiguousarray(bench.road.velocity_avg(t))
-    Phi, Gu, Gw, _ = _plant_matrices(p, None, False, h)
-    path = bench.workdir / f"plant-{n_lower}.npz"
-    np.savez(path, Phi=Phi, Gu=Gu, Gw=Gw, w=w, n_lower=n_lower, m_sub=bench.substeps,
-             u_bus=p.motor.supply_voltage)
+    h = ts_l / substeps
+    t = np.arange(n_lower * substeps + 1) * h
+    w = np.ascontiguousarray(road.velocity_avg(t))
+    Phi, Gu, Gw, _ = _plant_matrices(params, None, False, h)
+    return {"Phi": Phi, "Gu": Gu, "Gw": Gw, "w": w, "n_lower": n_lower, "m_sub": substeps,
+            "u_bus": params.motor.supply_voltage}
+
+
+def _plant_file(bench: Bench, duration: float) -> Path:
+    arr = plant_arrays(bench.params, bench.road, duration, bench.substeps)
+    path = bench.workdir / f"plant-{arr['n_lower']}.npz"
+    np.savez(path, **arr)
     return path
+
+
+def _fresh_run_dir(bench: Bench, i: int, sc: Scenario) -> Path:
+    d = bench.workdir / f"run-{i:02d}-{sc.name}"
+    d.mkdir(parents=True, exist_ok=True)
+    for f in d.iterdir():
+        f.unlink()
+    return d
 
 
 def _python() -> str:
@@ -111,20 +127,34 @@ def _python() -> str:
 
 
 def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
-        timeout: float = 300.0) -> list[ScenarioResult]:
-    """Run ``scenarios`` in one vcan session; raises UserError if no vcan can be had."""
+        timeout: float = 300.0, channels: dict[str, str] | None = None) -> list[ScenarioResult]:
+    """Run ``scenarios`` in one bus session; raises UserError if no bus can be had.
+
+    ``backend``: ``"host"`` (vcan made here, root), ``"uml"`` (one user-mode-linux boot),
+    ``"channel"`` (the existing SocketCAN interfaces ``channels`` = {"vehicle": IF, "hil": IF},
+    no root needed), ``"virtual"`` (python-can's virtual interface in this process,
+    :mod:`.virtual`); default: host or uml, whichever works here (:func:`.vcan.backend`).
+    """
     from . import uml, vcan
 
+    if backend == "virtual":
+        from . import nodes, virtual
+        lib = nodes.build_library(bench.net, bench.emission, bench.workdir / "nodes")
+        for i, sc in enumerate(scenarios):
+            d = _fresh_run_dir(bench, i, sc)
+            duration = sc.duration if sc.duration is not None else bench.road.duration
+            virtual.run_one(bench, sc, d, _plant_file(bench, duration), lib, timeout)
+        (bench.workdir / "backend.txt").write_text("virtual")
+        return collect(bench, scenarios)
+    if backend == "channel" and not channels:
+        raise ValueError("backend 'channel' needs channels")
     backend = backend or vcan.backend()
     if backend is None:
         raise UserError(vcan.unavailable_reason())
     root = Path(__file__).resolve().parents[2]
     runs = []
     for i, sc in enumerate(scenarios):
-        d = bench.workdir / f"run-{i:02d}-{sc.name}"
-        d.mkdir(parents=True, exist_ok=True)
-        for f in d.iterdir():
-            f.unlink()
+        d = _fresh_run_dir(bench, i, sc)
         duration = sc.duration if sc.duration is not None else bench.road.duration
         runs.append({"scenario": asdict(sc), "dir": str(d), "plant": str(_plant_file(bench, duration))})
     spec = {"runs": runs, "ecu": str(bench.nodes.ecu), "drive": str(bench.nodes.drive),
@@ -134,6 +164,8 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
         buses = vcan.host_bus_names()
         names = list(buses)
         spec["buses"] = {"vehicle": names[0], "hil": names[1]}
+    elif backend == "channel":
+        spec["buses"] = {"vehicle": channels["vehicle"], "hil": channels["hil"]}
     else:
         spec["buses"] = dict(BUSES)
     spec_path = bench.workdir / "spec.json"
@@ -153,17 +185,39 @@ def run(bench: Bench, scenarios: list[Scenario], *, backend: str | None = None,
             raise RuntimeError(f"vcan scenario failed inside user-mode-linux (exit {res.returncode}):\n"
                                f"{res.output[-3000:]}\n--- console ---\n{res.console[-1500:]}")
     else:
-        if not vcan.create_host_buses(buses):
+        if backend == "host" and not vcan.create_host_buses(buses):
             raise UserError("cannot create host vcan interfaces (needs root and the vcan module)")
         try:
-            r = subprocess.run(shlex.split(cmd), env={**os.environ, **env}, capture_output=True,
-                               text=True, timeout=timeout)
+            r = _run_host(shlex.split(cmd), {**os.environ, **env}, timeout)
         finally:
-            vcan.delete_host_buses(buses)
+            if backend == "host":
+                vcan.delete_host_buses(buses)
         if r.returncode != 0:
             raise RuntimeError(f"vcan scenario failed (exit {r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
     (bench.workdir / "backend.txt").write_text(backend)
     return collect(bench, scenarios)
+
+
+def _run_host(argv: list[str], env: dict, timeout: float) -> subprocess.CompletedProcess:
+    """Run the session script on this host in its own process group: on timeout or interruption
+    the whole group (plant, nodes, candump) is killed, and the reaper kills it if we die."""
+    from . import reaper
+
+    p = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    reaper.watch_group(p.pid)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"the bus scenario did not finish within {timeout:g} s (killed)") from None
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        p.wait()
+        reaper.unwatch_group(p.pid)
+    return subprocess.CompletedProcess(argv, p.returncode, out, err)
 
 
 def collect(bench: Bench, scenarios: list[Scenario]) -> list[ScenarioResult]:
@@ -267,7 +321,14 @@ def _run_one(spec: dict, r: dict) -> None:
     db.add_dbc_file(spec["harness_dbc"])
     procs = []
     dump = None
-    if sc["candump"]:
+    recorder = None
+    if sc["candump"] and shutil.which("candump") is None:
+        # a host without can-utils (--channel): python-can records the vehicle bus instead
+        import can
+        rbus = can.Bus(interface="socketcan", channel=buses["vehicle"], receive_own_messages=False)
+        rlog = can.Logger(str(d / "candump.log"))
+        recorder = (rbus, rlog, can.Notifier(rbus, [rlog], timeout=0.1))
+    elif sc["candump"]:
         before = _receivers(buses["vehicle"])
         # why nice -15 in lock-step: the log must be complete; candump reads one frame per system
         # call and, at equal priority, falls behind the batched loop until its queue overflows. In
@@ -301,7 +362,8 @@ def _run_one(spec: dict, r: dict) -> None:
         else:
             listen = ("MotorCommand",) if replay else ("SimEnd",)   # SimEnd: own frame, never received
         plant = PlantNode(net, db, buses["vehicle"], buses["hil"], pl["Phi"], pl["Gu"], pl["Gw"],
-                          pl["w"], int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]), listen=listen)
+                          pl["w"], int(pl["n_lower"]), int(pl["m_sub"]), float(pl["u_bus"]), listen=listen,
+                          batch=sc.get("plant_batch"))
         faults = Faults(drop_sensor=[tuple(x) for x in sc["drop_sensor"]],
                         inject_sensor={int(k): v for k, v in sc["inject_sensor"].items()},
                         inject_command={int(k): v for k, v in sc["inject_command"].items()})
@@ -324,6 +386,11 @@ def _run_one(spec: dict, r: dict) -> None:
             time.sleep(0.05)
             dump.send_signal(signal.SIGINT)
             _stop(dump, 5.0)
+        if recorder is not None:
+            time.sleep(0.05)
+            recorder[2].stop()
+            recorder[1].stop()
+            recorder[0].shutdown()
     extra = {k: v for k, v in plant.rt.items()}
     np.savez(d / "plant_out.npz", out_x=plant.out_x, out_u=plant.out_u, out_iref=plant.out_iref,
              out_imeas=plant.out_imeas, out_mode=plant.out_mode, out_flags=plant.out_flags,
