@@ -15,6 +15,7 @@ script; the ones here (``startup.c``, ``semihost.c``, ``cortex-m.ld.in``) are pa
 
 from __future__ import annotations
 
+from ..errors import ConfigError
 from .specs import (OPT_FLAGS, SPECS, TARGETS, WARN_FLAGS, TargetSpec, controller_sources, data_text,
                     linker_script, spec)
 
