@@ -524,6 +524,8 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)
     man = manifest(dd, precision, target, files, extra)
+    from .codereport import add_report  # report.html: from the manifest; its sha256 joins man["files"]
+    add_report(files, man, dd, precision, target)
     files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)
 

@@ -18,7 +18,7 @@ import functools
 import importlib
 from pathlib import Path
 
-FAMILIES = ("c", "fixed", "can")
+FAMILIES = ("c", "fixed", "can", "html")
 
 
 def template_dir() -> Path:
@@ -64,6 +64,8 @@ def environment(family: str = "c"):
     if family not in FAMILIES:
         raise ValueError(f"template family {family!r}: allowed one of {', '.join(FAMILIES)}")
     base = _base()
+    if family == "html":  # the code-generation report: HTML-escaped substitutions
+        return base.overlay(trim_blocks=True, lstrip_blocks=True, autoescape=True)
     return base if family == "c" else base.overlay(trim_blocks=True, lstrip_blocks=True)
 
 

@@ -36,6 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                  "(default: %(default)s)", default="modal")
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
+    p.add_argument("--report-sil", action="store_true",
+                   help="add SIL back-to-back plots (the C compiled with gcc vs the Python reference on "
+                        "the bump) to report.html; float/double only; the report then depends on this "
+                        "machine's compiler")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_config_argument(p)
     add_json_argument(p)
@@ -51,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
 
     run = Run("emit", args.json)
     check_output_dir(args.out, "--out")  # fail before the (slower) design
+    if args.report_sil and args.precision not in ("float", "double"):
+        raise ConfigError("--report-sil", args.precision, "allowed with --precision float or double "
+                                                          "(fixed point: the bit-true tests)")
     prm = P.load(args.config)
     design = None
     if args.design is not None:
@@ -70,6 +77,15 @@ def run(args: argparse.Namespace) -> int:
                    rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
                    delay=args.delay, precision=args.precision, target=args.target,
                    realization=args.realization, design_envelope=args.design_envelope, design=design)
+    if args.report_sil:
+        from ..codereport import with_sil
+        from ..errors import UserError
+        from ..sil import SilError
+        with run.phase("sil", "report.html: SIL back-to-back with the host compiler"):
+            try:
+                em = with_sil(em)
+            except SilError as exc:
+                raise UserError(f"--report-sil: {exc}") from None
     with run.phase("write"):
         em.write(args.out, "--out")
     run.wrote_tree(args.out, em.files)
