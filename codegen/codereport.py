@@ -54,7 +54,7 @@ STEP_IDS = ("synthesis", "recovery", "discretization", "realization", "rounding"
 
 _ARRAY = re.compile(r"static const \w+ (AD|BD|CD|DD)\[\d+\](?:\[\d+\])? = \{(.*?)\};", re.S)
 _NUM = re.compile(r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?f?")
-_DEFINE = re.compile(r"^#define (\w+)\s+(-?[0-9][0-9A-Fa-fx.eE+-]*[fu]?)\b", re.M)
+_DEFINE = re.compile(r"^#define (\w+)\s+(UINT64_C\(0x[0-9A-Fa-f]+\)|-?[0-9][0-9A-Fa-fx.eE+-]*[fu]?)", re.M)
 _FX_TERM = re.compile(r"acc \+?= (?:FX_MUL\()?INT32_C\((-?\d+)\)(?: \*|,) (\w+)\)?;")
 _FX_DST = re.compile(r"^\s*(?:s->xi\[(\d+)\] = \(int\d+_t\)acc|(i_ref) = \(int\d+_t\)acc|"
                      r"(u_unsat) = acc|(s->sigma) = \(int32_t\)acc);", re.M)
@@ -66,7 +66,7 @@ def _line_of(text: str, pos: int) -> int:
 
 def c_float_value(literal: str, precision: str) -> float:
     """The value of a C literal of the float/double emission (``0.25f``, ``0x3E23D70Au`` = bits)."""
-    lit = literal.rstrip("fu")
+    lit = literal.removeprefix("UINT64_C(").rstrip(")").rstrip("fu")
     if lit.lower().startswith("0x"):
         bits = int(lit, 16)
         return struct.unpack("<f", struct.pack("<I", bits))[0] if precision == "float" \
@@ -144,8 +144,10 @@ def _steps(dd, matrix: str) -> tuple[str, str]:
         src.update(Cd="C_c", Dd="D_c")
     real = f"{dd.realization_name} (T, cond {dd.realization.cond_T:.3g})"
     fold = " -> 1/phi folded" if matrix in ("Cd", "Dd") else ""
+    delay = (" -> one-sample delay state appended (last row of Ad = Cd_s T, of Bd = Dd_s; "
+             "Cd = [0 .. 0 1], Dd = 0)") if dd.delay else ""
     return src[matrix], (f"synthesis ({d.mode}) -> recovery -> discretization ({disc}) -> "
-                         f"realization {real} -> rounding (10 digits){fold}")
+                         f"realization {real}{delay} -> rounding (10 digits){fold}")
 
 
 def _float_row_entry(dd, symbol: str) -> tuple[str | None, str, str, str]:
@@ -203,13 +205,15 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
     difference (float/double: rounding to the C type; fixed: the quantization)."""
     rows = []
     if precision in ("float", "double"):
-        for c in float_coefficients(files):
+        # the controller's own sources (not a target's startup or semihosting files)
+        own = f"regen_{dd.design.scheme.lower()}_"
+        for c in float_coefficients({k: v for k, v in files.items() if k.startswith(own)}):
             if c["symbol"] in NOT_DESIGN_CONSTANTS:
                 continue
             entry, cont, steps, unit = _float_row_entry(dd, c["symbol"])
             value = c_float_value(c["literal"], precision)
             ev = resolve(dd, entry) if entry else None
-            rnd = f"rounded to {precision}" + (" (as IEEE-754 bits)" if c["literal"].lower().startswith("0x") else "")
+            rnd = f"rounded to {precision}" + (" (as IEEE-754 bits)" if "0x" in c["literal"].lower() else "")
             rows.append(dict(c, value=value, entry=entry, entry_value=ev, continuous=cont, unit=unit,
                              steps=steps + f" -> {rnd}", frac=None, q=None,
                              rel=_rel(value, ev)))
@@ -218,7 +222,8 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
     sig = {s["name"]: s for s in fx.get("signals", [])}
     plan_rows = list(fx.get("upper_rows", [])) + list(fx.get("current_loop_rows", []))
     coef_of = {(r["dst"], t["src"]): (t, r) for r in plan_rows for t in r["terms"]}
-    for name in sorted(n for n in files if n.endswith(".c") and "/" not in n and not n.endswith("_si.c")):
+    own = next((n[:-len("_plan.json")] for n in files if n.endswith("_plan.json")), "")
+    for name in sorted(n for n in files if n.startswith(own) and n.endswith(".c") and not n.endswith("_si.c")):
         for t in fixed_terms(files[name].decode()):
             plan_t, plan_r = coef_of.get((t["dst"], t["src"]), (None, None))
             frac = None
@@ -240,7 +245,7 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
                          "entry_value": ev, "continuous": cont, "unit": "-", "frac": frac, "q": qf,
                          "steps": steps + f" -> quantization (integer x {qf}, round to nearest)",
                          "rel": _rel(value, ev)})
-    rows += _fixed_limits(dd, files, sig)
+    rows += _fixed_limits(dd, {k: v for k, v in files.items() if k.startswith(own)}, sig)
     return rows
 
 
@@ -522,10 +527,10 @@ def context(dd, precision: str, target: str, files: dict[str, bytes], manifest: 
     T, Ti = np.asarray(real.T, float), np.linalg.inv(np.asarray(real.T, float))
     nd = dd.realization.A.shape[0]
     checks = []
+    # with the delay state, Cd_s T and Dd_s are the last rows of Ad and Bd
+    c_em, d_em = (dd.Ad[nd:, :nd], dd.Bd[nd:]) if dd.delay else (dd.Cd, dd.Dd)
     for name, rebuilt, emitted in (("Ad", Ti @ sampled.Ad @ T, dd.Ad[:nd, :nd]), ("Bd", Ti @ sampled.Bd, dd.Bd[:nd]),
-                                   ("Cd", sampled.Cd @ T, dd.Cd[:, :nd]), ("Dd", sampled.Dd, dd.Dd if not dd.delay else None)):
-        if emitted is None:
-            continue
+                                   ("Cd", sampled.Cd @ T, c_em), ("Dd", sampled.Dd, d_em)):
         e = np.asarray(emitted, float)
         checks.append({"matrix": name, "max_abs": f"{float(np.max(np.abs(rebuilt - e))):.2e}",
                        "max_entry": f"{float(np.max(np.abs(e))):.4g}"})

@@ -18,6 +18,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
+``report.html``         code-generation report (:mod:`codegen.codereport`), rendered from the manifest.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
 extra build files of a Cortex-M target by :func:`codegen.targets.build_files`; this module adds the

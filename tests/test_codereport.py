@@ -358,3 +358,18 @@ def test_report_sil_refuses_fixed_point(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--report-sil" in err[0] and "fixed16" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_traceability_double_and_cortex_m0_float(prm):
+    """double: literals round-trip to the entries (17 digits); a Cortex-M emission's startup and
+    semihosting files are not controller coefficients."""
+    for kw in ({"precision": "double"}, {"precision": "float", "target": "cortex-m0"}):
+        em = build(prm, "S3", **kw)
+        rows = _report(em).rows
+        assert rows and all(r["entry"] for r in rows)
+        assert {r["file"] for r in rows} == {"regen_s3_upper.c", "regen_s3_current.c"}
+        if kw["precision"] == "double":
+            arrays = _c_float_arrays(em.files["regen_s3_upper.c"].decode())
+            for r in rows:
+                if r["symbol"] in arrays:
+                    assert arrays[r["symbol"]] == _dd_value(em.discrete, r["entry"]), r
