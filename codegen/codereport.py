@@ -506,6 +506,11 @@ def _tables(d, prefix: str = "") -> list[dict]:
     return out
 
 
+def _decade(x: float) -> str:
+    """'< 1e-10' for 2.7e-11: the power of ten above x (machine-independent text), '0' for 0."""
+    return "0" if x == 0.0 else f"< 1e{math.floor(math.log10(x)) + 1}"
+
+
 def _g(x, fmt: str = ".6g") -> str:
     return "-" if x is None else format(x, fmt)
 
@@ -532,7 +537,8 @@ def context(dd, precision: str, target: str, files: dict[str, bytes], manifest: 
     for name, rebuilt, emitted in (("Ad", Ti @ sampled.Ad @ T, dd.Ad[:nd, :nd]), ("Bd", Ti @ sampled.Bd, dd.Bd[:nd]),
                                    ("Cd", sampled.Cd @ T, c_em), ("Dd", sampled.Dd, d_em)):
         e = np.asarray(emitted, float)
-        checks.append({"matrix": name, "max_abs": f"{float(np.max(np.abs(rebuilt - e))):.2e}",
+        # a decade bound: the residual is the 10-digit rounding, its last digits vary with LAPACK
+        checks.append({"matrix": name, "max_abs": _decade(float(np.max(np.abs(rebuilt - e)))),
                        "max_entry": f"{float(np.max(np.abs(e))):.4g}"})
     fx = m.get("fixedpoint")
     misra = m.get("misra")
