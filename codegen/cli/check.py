@@ -36,8 +36,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .. import params as P
     from ..designs import DEFAULT_SCHEMES, packaged_designs
     from ..emit import default_emissions, diff_tree, tree_files
@@ -46,9 +44,10 @@ def run(args: argparse.Namespace) -> int:
     from .output import Run
 
     run = Run("check", args.json)
-    if not Path(args.dir).is_dir():
+    import os
+    if not os.path.isdir(args.dir):  # os.path, not Path: False (not OSError) for a name too long
         raise ConfigError("--dir", args.dir, "no such folder (a folder written by `gen-controller`)"
-                          if not Path(args.dir).exists() else "must be a folder written by `gen-controller`")
+                          if not os.path.lexists(args.dir) else "must be a folder written by `gen-controller`")
     params = P.load(args.config)
     packaged = packaged_designs(params)  # refuses (one line) parameters the packaged designs are not for
     with run.phase("render", f"rendering the packaged designs against {args.dir}"):

@@ -48,7 +48,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .. import params as P
-    from ..emit import build
     from ..errors import ConfigError
     from ..fsutil import check_output_dir
     from .output import Run
@@ -58,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     if args.report_sil and args.precision not in ("float", "double"):
         raise ConfigError("--report-sil", args.precision, "allowed with --precision float or double "
                                                           "(fixed point: the bit-true tests)")
-    prm = P.load(args.config)
+    prm = P.load(args.config)            # and before the heavy imports
+    from ..emit import build
     design = None
     if args.design is not None:
         from ..designs import load_design

@@ -24,12 +24,17 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from .. import params as P
-    from ..report import write_report
+    from ..budget import check_budget
+    from ..fsutil import check_output_dir
     from .output import Run
 
-    from ..designs import load_design
     run = Run("report", args.json)
     prm = P.load(args.config)
+    rate = prm.sampling.rate_lower  # the longest run of the report is the random road
+    check_budget(int(round(prm.road.duration * rate)), "road.duration", prm.road.duration, rate)
+    check_output_dir(args.out, "--out", kind="report")  # all before the heavy imports
+    from ..designs import load_design
+    from ..report import write_report
     with run.phase("load", "design files, verified again"):
         designs = [load_design(f, prm) for f in args.design or []]
     with run.phase("report", show=False):  # each simulation draws its own progress bar

@@ -25,7 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, help="vehicle speed in km/h (default: bump/road speed)")
     p.add_argument("--duration", type=float, help="simulated time in s")
     p.add_argument("--seed", type=int, help="random-road seed (default: road.seed)")
-    p.add_argument("--substeps", type=int, default=1, help="plant steps per lower-loop sample (default: %(default)s)")
+    p.add_argument("--substeps", type=int, default=1,
+                   help="plant steps per lower-loop sample (default: %(default)s, at most 1000); a run over the "
+                        "memory budget (2 GiB, $GEN_CONTROLLER_MEMORY_BUDGET_MB) is refused before it starts")
     add_config_argument(p)
     add_json_argument(p)
     p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically); "
@@ -34,6 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="write every N-th plant sample (default: %(default)s)")
     p.set_defaults(func=run)
 
+
+MAX_SUBSTEPS = 1000  # plant steps per lower sample; beyond, the memory budget refuses any road anyway
 
 CSV_COLUMNS = ("t_s", "stroke_m", "body_velocity_m_s", "tyre_deflection_m", "wheel_velocity_m_s",
                "current_a", "voltage_v", "i_ref_a", "road_velocity_m_s", "force_n", "body_acc_m_s2",
@@ -73,7 +77,7 @@ def write_csv(path: str, res, every: int = 1) -> None:
         return
     from ..fsutil import atomic_write_text
 
-    atomic_write_text(path, csv_text(res, every))
+    atomic_write_text(path, csv_text(res, every), "--csv")
 
 
 # signals checked for divergence, the controller's output first (where a windup shows first)
@@ -117,19 +121,51 @@ def format_table(m: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_cheap_options(args: argparse.Namespace, prm) -> None:
+    """The option checks that need no design: run size, seed, duration, the CSV path."""
+    import math
+
+    from ..budget import check_budget
+    from ..errors import ConfigError
+    from ..fsutil import check_output_file
+    if not 1 <= args.substeps <= MAX_SUBSTEPS:
+        raise ConfigError("--substeps", args.substeps, f"allowed an integer in [1, {MAX_SUBSTEPS}]")
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
+        raise ConfigError("--seed", args.seed, f"allowed an integer in [0, {2**32 - 1}] (as road.seed)")
+    for opt, val, unit in (("--duration", args.duration, "s"), ("--speed", args.speed, "km/h")):
+        if val is not None and not (math.isfinite(val) and val > 0):
+            raise ConfigError(opt, val, f"allowed a positive, finite number in {unit}")
+    ts_upper = 1.0 / prm.sampling.rate_upper
+    if args.duration is not None and math.isfinite(args.duration) and 0 < args.duration < ts_upper * (1 - 1e-9):
+        raise ConfigError("--duration", args.duration, f"allowed >= one upper-loop sample ({ts_upper:g} s)")
+    duration = args.duration if args.duration is not None else (
+        prm.road.duration if args.road == "iso8608" else None)  # other roads: checked by the simulator
+    if duration is not None and math.isfinite(duration) and duration > 0:
+        rate = prm.sampling.rate_lower
+        field = ("--substeps" if args.substeps > 1 else "--duration" if args.duration is not None
+                 else "road.duration")
+        check_budget(int(round(duration * rate)) * args.substeps, field,
+                     args.substeps if args.substeps > 1 else duration, rate)
+    if args.csv_every < 1:
+        raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
+    if args.csv is not None and args.csv != "-":
+        check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
+
+
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from .. import params as P
     from .. import road as R
     from ..errors import ConfigError
-    from ..simulate import SCHEME_CHOICES, metrics, progress_bar
-    from ..simulate import run as sim_run
-    from ..synthesis.design import MODES
-    import sys
-
     from .output import Run
 
     run = Run("simulate", args.json)
     prm = P.load(args.config)
+    _check_cheap_options(args, prm)  # before the seconds of importing scipy and the solver
+    from ..simulate import SCHEME_CHOICES, metrics, progress_bar
+    from ..simulate import run as sim_run
+    from ..synthesis.design import MODES
     if args.scheme not in SCHEME_CHOICES:
         raise ConfigError("--scheme", args.scheme, "allowed one of " + ", ".join(SCHEME_CHOICES))
     modes = [m for m in MODES if m != "printed"]  # printed is infeasible by construction
@@ -157,17 +193,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--upper", args.upper, "allowed discrete or continuous")
     if args.iso_class is not None:
         R.iso_gd0(args.iso_class)
-    if args.csv_every < 1:
-        raise ConfigError("--csv-every", args.csv_every, "allowed an integer >= 1")
-    if args.substeps < 1:
-        raise ConfigError("--substeps", args.substeps, "allowed an integer >= 1")
-    if args.csv and args.csv != "-":
-        from pathlib import Path
-
-        from ..fsutil import check_writable_dir
-        if Path(args.csv).is_dir():
-            raise ConfigError("--csv", args.csv, "must be a file path, not a directory")
-        check_writable_dir(Path(args.csv).resolve().parent, "--csv")
     road = R.from_params(prm, args.road, iso_class=args.iso_class, speed_kmh=args.speed,
                          duration=args.duration, seed=args.seed)
     mode = None if passive else (design.mode if design else (args.mode or prm.design.mode))

@@ -67,13 +67,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--mode", args.mode, "allowed one of " + ", ".join(MODES))
         from ..synthesis import synthesize
 
-    if args.save:  # refuse an unusable path before the (slow) solver runs
-        from pathlib import Path
-
-        from ..fsutil import check_writable_dir
-        if Path(args.save).is_dir():
-            raise ConfigError("--save", args.save, "must be a file path, not a directory")
-        check_writable_dir(Path(args.save).resolve().parent, "--save")
+    if args.save is not None:  # refuse an unusable path before the (slow) solver runs
+        from ..fsutil import check_output_file
+        check_output_file(args.save, "--save")  # a new path or a regular file; not a device or symlink
     try:
         with run.phase("synthesis", f"{args.scheme} {args.mode or prm.design.mode}: LMIs and verification"):
             d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
