@@ -491,6 +491,15 @@ def _flat(d, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
+def _cell(v) -> str:
+    """A table cell: ``a (2x), b (1x)`` for a dict of counts, JSON for other containers."""
+    if isinstance(v, dict) and all(isinstance(x, int) for x in v.values()):
+        return ", ".join(f"{k} ({n}x)" for k, n in v.items())
+    if isinstance(v, (dict, list)):
+        return json.dumps(v, sort_keys=True)
+    return "-" if v is None else str(v)
+
+
 def _tables(d, prefix: str = "") -> list[dict]:
     """Lists of dicts inside a nested dict as tables {title, columns, rows}."""
     out = []
@@ -501,8 +510,7 @@ def _tables(d, prefix: str = "") -> list[dict]:
         elif isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
             cols = sorted({c for e in v for c in e})
             out.append({"title": f"{prefix}{k}", "columns": cols,
-                        "rows": [[json.dumps(e[c]) if isinstance(e.get(c), (dict, list)) else
-                                  ("-" if e.get(c) is None else str(e.get(c))) for c in cols] for e in v]})
+                        "rows": [[_cell(e.get(c)) for c in cols] for e in v]})
     return out
 
 
@@ -556,7 +564,7 @@ def context(dd, precision: str, target: str, files: dict[str, bytes], manifest: 
                                     for z in k_poles],
         "fig_freq": _freq_figure(dd), "fig_poles": _pole_figure(cl_poles, k_poles),
         "step_checks": checks, "cond": m["conditioning"], "fx": fx, "misra": misra, "tb": tb,
-        "sil": sil, "files": file_links,
+        "sil": sil, "files": file_links, "shipped": sorted(files),
     }
 
 

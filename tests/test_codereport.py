@@ -315,13 +315,20 @@ def test_misra_section_from_the_manifest(s1):
     r = s1.files["report.html"].decode()
     assert "Not checked" in r[r.index('id="misra"'):r.index('id="target"')]
     man = s1.manifest
-    man["misra"] = {"tool": "cppcheck 2.x misra addon", "summary": {"mandatory": 0, "required": 0, "advisory": 2},
-                    "deviations": [{"rule": "15.5", "file": "regen_s1_upper.c", "rationale": "early return <on fault>"}]}
+    # the shape of the manifest section codegen/misra.py writes
+    man["misra"] = {"standard": "MISRA C:2012", "checked_with": "cppcheck 2.x misra addon",
+                    "checked_files": ["regen_s1_upper.c"], "record": "MISRA_DEVIATIONS.md",
+                    "findings": {"mandatory": 0, "required": 0, "advisory": 2},
+                    "deviations": [{"rule": "19.2", "category": "advisory", "id": "ieee-bits-union",
+                                    "files": {"regen_s1_upper.c": 2}, "rationale": "bits <of a float>"}]}
     others = {k: v for k, v in s1.files.items() if k not in ("report.html", "manifest.json")}
+    others["MISRA_DEVIATIONS.md"] = b"# record\n"
     txt = codereport.report_html(s1.discrete, "float", "host", others, man).decode()
     sec = txt[txt.index('id="misra"'):txt.index('id="target"')]
-    assert "Not checked" not in sec and "15.5" in sec and "early return &lt;on fault&gt;" in sec
-    assert "summary.advisory" in sec and "cppcheck 2.x misra addon" in sec
+    assert "Not checked" not in sec and "19.2" in sec and "bits &lt;of a float&gt;" in sec
+    assert "findings.advisory" in sec and "cppcheck 2.x misra addon" in sec and "regen_s1_upper.c (2x)" in sec
+    _check_self_contained_and_links(txt, set(others) | {"manifest.json"})
+    assert 'href="MISRA_DEVIATIONS.md"' in sec
 
 
 def test_report_is_deterministic(s1):
