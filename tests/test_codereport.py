@@ -313,15 +313,24 @@ def test_q_format_table_and_target_sizes(s2_m4f, s1):
 
 def test_misra_section_from_the_manifest(s1):
     r = s1.files["report.html"].decode()
-    assert "Not checked" in r[r.index('id="misra"'):r.index('id="target"')]
+    sec = r[r.index('id="misra"'):r.index('id="target"')]
     man = s1.manifest
+    others = {k: v for k, v in s1.files.items() if k not in ("report.html", "manifest.json")}
+    if "misra" in man:  # the section codegen/misra.py adds (issue 13 item 1)
+        assert "Not checked" not in sec
+        for d in man["misra"].get("deviations", []):
+            assert f"<td>{d['rule']}</td>" in sec
+    else:
+        assert "Not checked" in sec
+    bare = {k: v for k, v in man.items() if k != "misra"}
+    txt = codereport.report_html(s1.discrete, "float", "host", others, bare).decode()
+    assert "Not checked" in txt[txt.index('id="misra"'):txt.index('id="target"')]
     # the shape of the manifest section codegen/misra.py writes
     man["misra"] = {"standard": "MISRA C:2012", "checked_with": "cppcheck 2.x misra addon",
                     "checked_files": ["regen_s1_upper.c"], "record": "MISRA_DEVIATIONS.md",
                     "findings": {"mandatory": 0, "required": 0, "advisory": 2},
                     "deviations": [{"rule": "19.2", "category": "advisory", "id": "ieee-bits-union",
                                     "files": {"regen_s1_upper.c": 2}, "rationale": "bits <of a float>"}]}
-    others = {k: v for k, v in s1.files.items() if k not in ("report.html", "manifest.json")}
     others["MISRA_DEVIATIONS.md"] = b"# record\n"
     txt = codereport.report_html(s1.discrete, "float", "host", others, man).decode()
     sec = txt[txt.index('id="misra"'):txt.index('id="target"')]
