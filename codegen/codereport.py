@@ -55,9 +55,11 @@ STEP_IDS = ("synthesis", "recovery", "discretization", "realization", "rounding"
 _ARRAY = re.compile(r"static const \w+ (AD|BD|CD|DD)\[\d+\](?:\[\d+\])? = \{(.*?)\};", re.S)
 _NUM = re.compile(r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?f?")
 _DEFINE = re.compile(r"^#define (\w+)\s+(UINT64_C\(0x[0-9A-Fa-f]+\)|-?[0-9][0-9A-Fa-fx.eE+-]*[fu]?)", re.M)
-_FX_TERM = re.compile(r"acc \+?= (?:FX_MUL\()?INT32_C\((-?\d+)\)(?: \*|,) (\w+)\)?;")
-_FX_DST = re.compile(r"^\s*(?:s->xi\[(\d+)\] = \(int\d+_t\)acc|(i_ref) = \(int\d+_t\)acc|"
-                     r"(u_unsat) = acc|(s->sigma) = \(int32_t\)acc);", re.M)
+# a multiply-accumulate term: acc = INT32_C(c) * x; acc += FX_MUL(INT32_C(c), (int32_t)x); the
+# accumulator's name ends in "f" for the finer group of a row (its own scaling, fine_shift bits finer)
+_FX_TERM = re.compile(r"\b(acc\w*) \+?= (?:FX_MUL\()?INT32_C\((-?\d+)\)(?: \*|,) (?:\(int\d+_t\))?(\w+)\)?;")
+# the comment that opens each row: /* x0 (Q6.9): ..., /* i_ref (A, Q4.11): ..., /* U_unsat = ..., /* sigma += ...
+_FX_ROW = re.compile(r"^\s*/\* (?:(i_ref|x\d+) \(|(U_unsat) =|(sigma) \+=)", re.M)
 
 
 def _line_of(text: str, pos: int) -> int:
@@ -98,19 +100,19 @@ def float_coefficients(files: dict[str, bytes]) -> list[dict]:
 
 
 def fixed_terms(text: str) -> list[dict]:
-    """The multiply-accumulate terms of a fixed-point C file: [{dst, src, coef_int, line}] with
-    dst the destination of the row (``i_ref``, ``x<k>``, ``u_unsat``, ``sigma_inc``)."""
-    events = [(m.start(), "t", m) for m in _FX_TERM.finditer(text)]
-    events += [(m.start(), "d", m) for m in _FX_DST.finditer(text)]
-    pending, out = [], []
-    for pos, kind, m in sorted(events, key=lambda e: e[0]):
-        if kind == "t":
-            pending.append({"src": m.group(2), "coef_int": int(m.group(1)), "line": _line_of(text, pos)})
+    """The multiply-accumulate terms of a fixed-point C file: [{dst, src, coef_int, fine, line}]
+    with dst the row (``i_ref``, ``x<k>``, ``u_unsat``, ``sigma_inc``, from the comment that opens
+    it) and fine True for a term of the row's finer group."""
+    rows = [(m.start(), {"U_unsat": "u_unsat", "sigma": "sigma_inc"}.get(m.group(2) or m.group(3),
+                                                                          m.group(1)))
+            for m in _FX_ROW.finditer(text)]
+    out = []
+    for m in _FX_TERM.finditer(text):
+        dst = next((d for pos, d in reversed(rows) if pos < m.start()), None)
+        if dst is None:
             continue
-        k, iref, uu, sig = m.groups()
-        dst = f"x{k}" if k is not None else iref or uu or "sigma_inc"
-        out += [dict(t, dst=dst) for t in pending]
-        pending = []
+        out.append({"dst": dst, "src": m.group(3), "coef_int": int(m.group(2)),
+                    "fine": m.group(1).endswith("f"), "line": _line_of(text, m.start())})
     return out
 
 
@@ -221,14 +223,17 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
     fx = manifest.get("fixedpoint") or {}
     sig = {s["name"]: s for s in fx.get("signals", [])}
     plan_rows = list(fx.get("upper_rows", [])) + list(fx.get("current_loop_rows", []))
-    coef_of = {(r["dst"], t["src"]): (t, r) for r in plan_rows for t in r["terms"]}
+    # (dst, src) -> (plan term, frac bits of the accumulator it is summed in)
+    coef_of = {(r["dst"], t["src"]): (t, int(r["acc_frac_bits"])) for r in plan_rows for t in r["terms"]}
+    coef_of.update({(r["dst"], t["src"]): (t, int(r["acc_frac_bits"]) + int(r.get("fine_shift", 0)))
+                    for r in plan_rows for t in r.get("fine_terms", [])})
     own = next((n[:-len("_plan.json")] for n in files if n.endswith("_plan.json")), "")
     for name in sorted(n for n in files if n.startswith(own) and n.endswith(".c") and not n.endswith("_si.c")):
         for t in fixed_terms(files[name].decode()):
-            plan_t, plan_r = coef_of.get((t["dst"], t["src"]), (None, None))
+            plan_t, acc_frac = coef_of.get((t["dst"], t["src"]), (None, None))
             frac = None
-            if plan_r is not None and t["src"] in sig:
-                frac = int(plan_r["acc_frac_bits"]) - int(sig[t["src"]]["frac_bits"])
+            if acc_frac is not None and t["src"] in sig:
+                frac = acc_frac - int(sig[t["src"]]["frac_bits"])
             entry = _fixed_entry(t["dst"], t["src"], dd.nk)
             ev = resolve(dd, entry) if entry else None
             if ev is not None and plan_t is not None and not _close(ev, plan_t["coef"]):

@@ -227,23 +227,20 @@ def test_traceability_float_matches_the_c_and_the_design(s1):
         assert r["literal"] in (upper if key[0] == "regen_s1_upper.c" else current)
 
 
-def _c_fixed_terms(text: str) -> dict[tuple[str, str], int]:
-    """{(dst, src): integer coefficient} of the fixed-point step functions."""
-    out, pending = {}, []
+def _c_fixed_terms(text: str) -> dict[tuple[str, str], tuple[int, bool]]:
+    """{(dst, src): (integer coefficient, in the finer group)} of the fixed-point step functions;
+    the row is named by the comment that opens it (``/* x0 (Q6.9): ...``)."""
+    out, dst = {}, None
     for line in text.splitlines():
-        m = re.search(r"acc \+?= (?:FX_MUL\()?INT32_C\((-?\d+)\)[ ,*]+(\w+)", line)
-        if m:
-            pending.append((m.group(2), int(m.group(1))))
+        h = re.match(r"\s*/\* (i_ref|x\d+) \(|\s*/\* U_unsat = |\s*/\* sigma \+= ", line)
+        if h:
+            dst = h.group(1) or ("u_unsat" if "U_unsat" in line else "sigma_inc")
             continue
-        m = re.search(r"s->xi\[(\d+)\] = \(int\d+_t\)acc;|^\s*(i_ref) = \(int\d+_t\)acc;|^\s*(u_unsat) = acc;|"
-                      r"(s->sigma) = \(int32_t\)acc;", line)
-        if m and pending:
-            k, a, b, c = m.groups()
-            dst = f"x{k}" if k else (a or b or "sigma_inc")
-            for src, v in pending:
-                out[(dst, src)] = v
-            pending = []
-    assert not pending
+        m = re.search(r"(acc\w*) \+?= (?:FX_MUL\()?INT32_C\((-?\d+)\)[ ,*]+(?:\(int\d+_t\))?(\w+)", line)
+        if m:
+            assert dst is not None, line
+            assert (dst, m.group(3)) not in out, line
+            out[(dst, m.group(3))] = (int(m.group(2)), m.group(1).endswith("f"))
     return out
 
 
@@ -253,7 +250,7 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
     dd, files = em.discrete, em.files
     plan = json.loads(files[f"{em.prefix}_plan.json"])
     frac_of = {s["name"]: s["frac_bits"] for s in plan["signals"]}
-    acc_of = {r["dst"]: r["acc_frac_bits"] for r in plan["upper_rows"] + plan["current_loop_rows"]}
+    plan_rows = {r["dst"]: r for r in plan["upper_rows"] + plan["current_loop_rows"]}
     terms = _c_fixed_terms(files[f"{em.prefix}.c"].decode())
     # one term per non-zero coefficient of the upper controller (structural zeros are not
     # computed) and four of the current loop
@@ -261,7 +258,7 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
     rows = {r["symbol"]: r for r in _report(em).rows if r["file"] == f"{em.prefix}.c"}
     assert set(rows) == {f"{d} <- {s}" for d, s in terms}
     phi = dd.phi
-    for (dst, src), coef_int in terms.items():
+    for (dst, src), (coef_int, fine) in terms.items():
         if dst == "i_ref":
             ref = (dd.Cd[0, int(src[1:])] if src.startswith("x") else
                    dd.Dd[0, ("stroke", "body_velocity").index(src)]) / phi
@@ -275,7 +272,7 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
         r = rows[f"{dst} <- {src}"]
         assert r["literal"] == f"INT32_C({coef_int})"
         assert _dd_value(dd, r["entry"]) == pytest.approx(float(ref), rel=1e-12), (dst, src, r["entry"])
-        frac = acc_of[dst] - frac_of[src]
+        frac = plan_rows[dst]["acc_frac_bits"] + (plan_rows[dst]["fine_shift"] if fine else 0) - frac_of[src]
         assert int(r["frac"]) == frac
         assert abs(coef_int - ref * 2.0 ** frac) <= 0.5 + 1e-6, (dst, src, coef_int, ref, frac)
     # the header limits, in the Q format of their signal
