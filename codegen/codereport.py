@@ -119,15 +119,18 @@ def fixed_terms(text: str) -> list[dict]:
 # ---- traceability -------------------------------------------------------------------------------
 
 def resolve(dd, expr: str) -> float:
-    """The value of a traceability entry expression on the DiscreteDesign ``dd``: an optional sign
-    and paths (attributes and ``[i]`` indices) joined by `` * `` or `` / ``, e.g.
-    ``Cd[0][2] / phi``, ``-current_loop.Kd[0]``, ``current_loop.ts * current_loop.kaw_d``."""
+    """The value of a traceability entry expression on the DiscreteDesign ``dd``: an optional sign,
+    then operands (attribute paths with ``[i]`` indices, or numbers) joined by `` * ``, `` / ``,
+    `` + ``, `` - `` and evaluated left to right, e.g. ``Cd[0][2] / phi``, ``-current_loop.Kd[0]``,
+    ``current_loop.ts * current_loop.kaw_d``, ``Ad[2][2] - 1`` (a delta-form row)."""
     sign = -1.0 if expr.startswith("-") else 1.0
-    tokens = re.split(r" ([*/]) ", expr.lstrip("-"))
-    val = _path(dd, tokens[0])
+    tokens = re.split(r" ([-+*/]) ", expr[1:] if expr.startswith("-") else expr)
+    operand = lambda t: float(t) if re.fullmatch(r"[0-9.]+", t) else _path(dd, t)  # noqa: E731
+    val = sign * operand(tokens[0])
     for op, tok in zip(tokens[1::2], tokens[2::2]):
-        val = val * _path(dd, tok) if op == "*" else val / _path(dd, tok)
-    return sign * float(val)
+        v = operand(tok)
+        val = {"*": val * v, "/": val / v, "+": val + v, "-": val - v}[op]
+    return float(val)
 
 
 def _path(obj, path: str) -> float:
@@ -179,8 +182,9 @@ def _float_row_entry(dd, symbol: str) -> tuple[str | None, str, str, str]:
     return None, "-", "not traced", "-"
 
 
-def _fixed_entry(dst: str, src: str, nk: int) -> str | None:
-    """The design entry a fixed-point term (row dst, input src) stands for."""
+def _fixed_entry(dst: str, src: str, nk: int, delta: bool = False) -> str | None:
+    """The design entry a fixed-point term (row dst, input src) stands for; a delta-form row
+    computes x + (Ad - I) x + ..., so its diagonal coefficient is Ad[i][i] - 1."""
     y = {"stroke": 0, "body_velocity": 1}
     xs = {f"x{j}": j for j in range(nk)}
     if dst == "i_ref":
@@ -190,7 +194,7 @@ def _fixed_entry(dst: str, src: str, nk: int) -> str | None:
             return f"Dd[0][{y[src]}] / phi"
     elif dst in xs:
         if src in xs:
-            return f"Ad[{xs[dst]}][{xs[src]}]"
+            return f"Ad[{xs[dst]}][{xs[src]}]" + (" - 1" if delta and src == dst else "")
         if src in y:
             return f"Bd[{xs[dst]}][{y[src]}]"
     elif dst == "u_unsat":
@@ -224,6 +228,7 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
     sig = {s["name"]: s for s in fx.get("signals", [])}
     plan_rows = list(fx.get("upper_rows", [])) + list(fx.get("current_loop_rows", []))
     # (dst, src) -> (plan term, frac bits of the accumulator it is summed in)
+    delta_rows = {r["dst"] for r in plan_rows if r.get("delta")}
     coef_of = {(r["dst"], t["src"]): (t, int(r["acc_frac_bits"])) for r in plan_rows for t in r["terms"]}
     coef_of.update({(r["dst"], t["src"]): (t, int(r["acc_frac_bits"]) + int(r.get("fine_shift", 0)))
                     for r in plan_rows for t in r.get("fine_terms", [])})
@@ -234,7 +239,7 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
             frac = None
             if acc_frac is not None and t["src"] in sig:
                 frac = acc_frac - int(sig[t["src"]]["frac_bits"])
-            entry = _fixed_entry(t["dst"], t["src"], dd.nk)
+            entry = _fixed_entry(t["dst"], t["src"], dd.nk, t["dst"] in delta_rows)
             ev = resolve(dd, entry) if entry else None
             if ev is not None and plan_t is not None and not _close(ev, plan_t["coef"]):
                 entry, ev = None, None  # the plan transformed the coefficient: do not claim an entry
@@ -242,6 +247,8 @@ def traceability(dd, precision: str, files: dict[str, bytes], manifest: dict) ->
             mat = entry.split("[")[0].lstrip("-") if entry else ""
             if mat in ("Ad", "Bd", "Cd", "Dd"):
                 cont, steps = _steps(dd, mat)
+                if entry.endswith(" - 1"):
+                    steps += " -> delta form (x + (Ad - I) x)"
             else:
                 cont, steps = "current loop (codegen/current_loop.py)", "current-loop design -> rounding (10 digits)"
             qf = f"2^{-frac}" if frac is not None else "?"

@@ -148,21 +148,27 @@ def test_manifest_records_the_report(s1):
 # ---- traceability against the C, parsed independently --------------------------------------------
 
 def _dd_value(dd, expr: str) -> float:
-    """The entry expression evaluated on the DiscreteDesign (paths, '*', '/', leading '-')."""
-    sign = -1.0 if expr.startswith("-") else 1.0
-    parts = expr.lstrip("-").split(" ")
-    val = None
-    op = "*"
+    """The entry expression evaluated on the DiscreteDesign: a leading '-', operands (paths or
+    numbers) and ' * ', ' / ', ' + ', ' - ' from left to right."""
+    neg = expr.startswith("-")
+    parts = (expr[1:] if neg else expr).split(" ")
+    val, op = None, "+"
     for p in parts:
-        if p in ("*", "/"):
+        if p in ("*", "/", "+", "-"):
             op = p
             continue
-        obj = dd
-        for name, idx in re.findall(r"(\w+)|\[(\d+)\]", p):
-            obj = getattr(obj, name) if name else np.asarray(obj)[int(idx)]
-        v = float(obj)
-        val = v if val is None else (val * v if op == "*" else val / v)
-    return sign * val
+        if re.fullmatch(r"[0-9.]+", p):
+            v = float(p)
+        else:
+            obj = dd
+            for name, idx in re.findall(r"(\w+)|\[(\d+)\]", p):
+                obj = getattr(obj, name) if name else np.asarray(obj)[int(idx)]
+            v = float(obj)
+        if val is None:
+            val = -v if neg else v
+        else:
+            val = {"*": val * v, "/": val / v, "+": val + v, "-": val - v}[op]
+    return val
 
 
 def _c_float_arrays(text: str) -> dict[str, float]:
@@ -265,6 +271,8 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
         elif dst.startswith("x"):
             i = int(dst[1:])
             ref = dd.Ad[i, int(src[1:])] if src.startswith("x") else dd.Bd[i, ("stroke", "body_velocity").index(src)]
+            if plan_rows[dst].get("delta") and src == dst:  # delta form: x + (Ad - I) x + Bd y
+                ref -= 1.0
         elif dst == "u_unsat":
             ref = -dd.current_loop.Kd[{"i_meas": 0, "sigma_n": 1}[src]]
         else:
