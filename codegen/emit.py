@@ -18,6 +18,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
+``report.html``         code-generation report (:mod:`codegen.codereport`), rendered from the manifest.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
 extra build files of a Cortex-M target by :func:`codegen.targets.build_files`; this module adds the
@@ -524,6 +525,8 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)
     man = manifest(dd, precision, target, files, extra)
+    from .codereport import add_report  # report.html: from the manifest; its sha256 joins man["files"]
+    add_report(files, man, dd, precision, target)
     files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)
 
