@@ -165,7 +165,11 @@ def test_sigkill_at_random_instants_never_loses_or_mixes(tmp_path, monkeypatch, 
     atomic_write_tree(out, tree(0))
     rng = random.Random(12)
     seen = set()
-    for trial in range(25):
+    # 25 kills at least; on a loaded machine a writer may finish few trees in 30 ms, so the window
+    # widens and more trials run until the kills have landed at more than 5 different versions
+    for trial in range(100):
+        if trial >= 25 and len(seen) > 5:
+            break
         pid = os.fork()
         if pid == 0:  # the writer: never returns
             try:
@@ -175,7 +179,7 @@ def test_sigkill_at_random_instants_never_loses_or_mixes(tmp_path, monkeypatch, 
                     atomic_write_tree(out, tree(v))
             finally:
                 os._exit(0)
-        time.sleep(rng.uniform(0.0, 0.03))
+        time.sleep(rng.uniform(0.0, 0.03 * (1 + trial // 25)))
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
         recover(out)
