@@ -96,7 +96,7 @@ def real_bits(precision: str) -> dict:
 
 def _dot(terms: list[tuple[str, float]]) -> str:
     """'a * x + b * y' over the non-zero coefficients (structural zeros of the realization skipped)."""
-    parts = [f"{c} * {v}" for c, v, k in terms if k != 0.0]
+    parts = [f"({c} * {v})" for c, v, k in terms if k != 0.0]  # parenthesised: MISRA C 12.1
     return " + ".join(parts) if parts else "ZERO"
 
 

@@ -25,7 +25,7 @@ void semihost_write(const char *buf, size_t len)
         uintptr_t open_args[3];
         open_args[0] = (uintptr_t)tt;
         open_args[1] = 4; /* "w" */
-        open_args[2] = sizeof tt - 1;
+        open_args[2] = sizeof(tt) - 1u;
         handle = semihost_call(SYS_OPEN, open_args);
     }
     write_args[0] = (uintptr_t)handle;

@@ -11,6 +11,7 @@ extern uint32_t __stack_top[];
 int main(void);
 void Reset_Handler(void);
 void Fault_Handler(void);
+extern const uintptr_t vector_table[16];
 
 __attribute__((section(".vectors"), used))
 const uintptr_t vector_table[16] = {
@@ -31,13 +32,15 @@ const uintptr_t vector_table[16] = {
 
 void Reset_Handler(void)
 {
-    uint32_t *src = __data_load;
-    uint32_t *dst;
-    for (dst = __data_start; dst < __data_end; ++dst, ++src) {
-        *dst = *src;
+    /* the linker symbols delimit the sections: their sizes in words from their addresses */
+    const uintptr_t data_words = ((uintptr_t)__data_end - (uintptr_t)__data_start) / sizeof(uint32_t);
+    const uintptr_t bss_words = ((uintptr_t)__bss_end - (uintptr_t)__bss_start) / sizeof(uint32_t);
+    uintptr_t i;
+    for (i = 0u; i < data_words; ++i) {
+        __data_start[i] = __data_load[i];
     }
-    for (dst = __bss_start; dst < __bss_end; ++dst) {
-        *dst = 0u;
+    for (i = 0u; i < bss_words; ++i) {
+        __bss_start[i] = 0u;
     }
 #if defined(__ARM_FP)
     /* CPACR: full access to CP10 and CP11 (the FPU) before any floating-point instruction */

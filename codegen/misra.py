@@ -1,0 +1,311 @@
+"""MISRA C:2012 check of generated C with cppcheck's misra addon, and clang-tidy.
+
+- :data:`CATEGORY`: the category (mandatory / required / advisory) of every MISRA C:2012 rule
+  (Amendments 1 and 2 included); rule numbers and categories are public, the rule headlines are
+  not reproduced here (cppcheck runs without the rule-text file and prints rule numbers only);
+- :func:`run_cppcheck` runs ``cppcheck --addon=misra`` on a set of C files in one call and returns
+  :class:`Finding` s; :func:`run_clang_tidy` runs clang-tidy with ``clang-analyzer-*`` and
+  ``bugprone-*``;
+- :data:`DEVIATIONS`: the advisory findings the generated code keeps on purpose, one rationale per
+  rule and construct; :func:`deviation_record` finds, from the text of an emission alone (no
+  cppcheck at emission time, so the manifest stays byte-deterministic), which deviations apply to
+  which file and how many times; :func:`summary` is the ``misra`` section of ``manifest.json`` and
+  :func:`deviations_markdown` the ``MISRA_DEVIATIONS.md`` shipped with each emission. The test
+  ``sil_tests/test_misra.py`` checks that the live cppcheck findings equal that record.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UserError
+
+#: cppcheck release the deviation records were verified with (sil_tests/test_misra.py)
+CPPCHECK_VERSION = "2.10"
+CHECKS = "cppcheck --addon=misra (MISRA C:2012 incl. Amendments 1-2), C99"
+CLANG_TIDY_CHECKS = "-*,clang-analyzer-*,bugprone-*"
+INSTALL_HINT = {"cppcheck": "apt-get install cppcheck", "clang-tidy": "apt-get install clang-tidy"}
+
+
+def _cat(spec: str) -> dict[str, str]:
+    """'M' / 'R' / 'A' per rule from a compact 'section: c c c ...' table."""
+    out = {}
+    names = {"M": "mandatory", "R": "required", "A": "advisory"}
+    for line in spec.strip().splitlines():
+        sec, cats = line.split(":")
+        for i, c in enumerate(cats.split(), start=1):
+            out[f"{sec.strip()}.{i}"] = names[c]
+    return out
+
+
+#: MISRA C:2012 (with Amendments 1 and 2) rule -> category; rule n.i is the i-th letter of row n.
+CATEGORY: dict[str, str] = _cat("""
+1: R A R R
+2: R R A A A A A
+3: R R
+4: R A
+5: R R R R R R R R A
+6: R R
+7: R R R R
+8: R R R R R R A R A R A R A R
+9: M R R R R
+10: R R R R A R R R
+11: R R R A A R R R R
+12: A R A A M
+13: R R A A R M
+14: R R R R
+15: A R R A A R R
+16: R R R R R R R
+17: R R M M A M R A
+18: R R R A A R R R
+19: M A
+20: A R R R A R R R R A R R R R
+21: R R R R R R R R R R R A M R R R M M M M R
+22: R M R M M M R R R R
+""")
+
+
+def category(rule: str) -> str:
+    """'mandatory', 'required' or 'advisory' of a MISRA C:2012 rule number such as '10.4'.
+
+    Raises KeyError for a number that is not a MISRA C:2012 rule."""
+    return CATEGORY[rule]
+
+
+#: cppcheck core checks that the misra addon leaves to cppcheck itself (misra.py
+#: getCppcheckRules): message id -> MISRA rule
+CORE_RULE = {"alwaysFalse": "14.3", "alwaysTrue": "14.3", "duplicateBreak": "2.1",
+             "redundantCondition": "2.2", "redundantAssignment": "2.2", "unreadVariable": "2.2",
+             "unusedLabel": "2.6", "shadowVariable": "5.3", "shadowArgument": "5.3",
+             "shadowFunction": "5.3", "funcArgNamesDifferent": "8.3", "constParameter": "8.13",
+             "constPointer": "8.13", "constVariable": "8.13", "constParameterPointer": "8.13",
+             "uninitvar": "9.1", "unknownEvaluationOrder": "13.2", "sizeofCalculation": "13.6",
+             "missingReturn": "17.4", "argumentSize": "17.5", "pointerOutOfBounds": "18.1",
+             "comparePointers": "18.2", "danglingLifetime": "18.6", "overlappingWriteUnion": "19.1",
+             "compareValueOutOfTypeRangeError": "14.3", "invalidFunctionArg": "21.13",
+             "bufferAccessOutOfBounds": "21.17", "memleak": "22.1", "resourceLeak": "22.1"}
+
+
+@dataclass(frozen=True, order=True)
+class Finding:
+    """One finding: file (base name), line, rule ('10.4', or a checker id such as
+    'bugprone-narrowing-conversions' for findings without a MISRA rule), category
+    ('mandatory'/'required'/'advisory', or 'other' for a non-MISRA finding) and the tool."""
+
+    file: str
+    line: int
+    rule: str
+    category: str
+    tool: str
+    text: str = ""   # the source line, stripped (what a deviation's construct pattern matches)
+
+
+def require(tool: str) -> str:
+    """Path of cppcheck / clang-tidy, or UserError naming the package to install."""
+    path = shutil.which(tool)
+    if path is None:
+        raise UserError(f"{tool} not found: {INSTALL_HINT[tool]} (bash scripts/setup.sh installs it)")
+    return path
+
+
+def cppcheck_version() -> str:
+    out = subprocess.run([require("cppcheck"), "--version"], capture_output=True, text=True).stdout
+    return out.strip().split()[-1]
+
+
+def _line(path: Path, lineno: int) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return lines[lineno - 1].strip() if 0 < lineno <= len(lines) else ""
+
+
+_TEMPLATE = "{file}\t{line}\t{severity}\t{id}"
+
+
+def run_cppcheck(paths, include_dirs=(), defines=(), timeout: float = 300) -> list[Finding]:
+    """Run cppcheck's misra addon (and its core checks) on C files, all in one call.
+
+    Parameters
+    ----------
+    paths : C source files (headers are checked through their includes).
+    include_dirs : -I folders (default: the folders of the sources).
+    defines : -D macros (e.g. ``__ARM_FP`` for a target with an FPU).
+
+    Returns
+    -------
+    Sorted findings: MISRA rule findings of the addon, and core findings (mapped to their MISRA
+    rule where cppcheck checks one for the addon, category 'other' otherwise). Addon
+    configuration problems (``misra-config``: an unknown type) are returned as rule
+    'misra-config', category 'other', so that a caller sees that the check was incomplete.
+    """
+    exe = require("cppcheck")
+    paths = [Path(p).resolve() for p in paths]
+    incs = list(include_dirs) or sorted({str(p.parent) for p in paths})
+    with tempfile.TemporaryDirectory(prefix="regen-misra-") as tmp:
+        cmd = [exe, "--addon=misra", "--std=c99", "--language=c", "--enable=warning,style,portability",
+               "--inline-suppr", "--suppress=missingIncludeSystem", "--suppress=unusedFunction",
+               "--suppress=checkersReport", f"--cppcheck-build-dir={tmp}", "-q", f"-j{os.cpu_count() or 1}",
+               f"--template={_TEMPLATE}", *[f"-I{d}" for d in incs], *[f"-D{d}" for d in defines],
+               *[str(p) for p in paths]]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    if p.returncode != 0:
+        raise RuntimeError(f"cppcheck failed ({p.returncode}): {p.stderr.strip()[:800]}")
+    out = []
+    for row in p.stderr.splitlines():
+        parts = row.split("\t")
+        if len(parts) != 4 or not parts[1].isdigit():
+            continue
+        file, line, severity, ident = parts
+        if severity == "information":
+            continue
+        m = re.fullmatch(r"misra-c2012-(\d+\.\d+)", ident)
+        if m:
+            rule, cat = m.group(1), CATEGORY.get(m.group(1), "other")
+        elif ident in CORE_RULE:
+            rule, cat = CORE_RULE[ident], CATEGORY[CORE_RULE[ident]]
+        else:
+            rule, cat = ident, "other"
+        out.append(Finding(Path(file).name, int(line), rule, cat, "cppcheck", _line(Path(file), int(line))))
+    return sorted(set(out))
+
+
+def run_clang_tidy(paths, include_dirs=(), defines=(), extra_flags=(), timeout: float = 300) -> list[Finding]:
+    """clang-tidy ``clang-analyzer-*,bugprone-*`` on C files (C99, the folders of the sources as
+    include path); returns its warnings as findings of category 'other'."""
+    exe = require("clang-tidy")
+    paths = [Path(p).resolve() for p in paths]
+    incs = list(include_dirs) or sorted({str(p.parent) for p in paths})
+    cmd = [exe, f"--checks={CLANG_TIDY_CHECKS}", "--quiet", *[str(p) for p in paths], "--",
+           "-std=c99", *[f"-I{d}" for d in incs], *[f"-D{d}" for d in defines], *extra_flags]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    out = []
+    for m in re.finditer(r"^(/[^:\n]+):(\d+):\d+: (?:warning|error): .*?\[([\w.,-]+)\]$", p.stdout, re.M):
+        path = Path(m.group(1))
+        out.append(Finding(path.name, int(m.group(2)), m.group(3), "other", "clang-tidy",
+                           _line(path, int(m.group(2)))))
+    if p.returncode != 0 and not out:
+        raise RuntimeError(f"clang-tidy failed ({p.returncode}): {(p.stdout + p.stderr).strip()[:800]}")
+    return sorted(set(out))
+
+
+# ---- deviation record -------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Deviation:
+    """An advisory finding kept on purpose.
+
+    ident : short name of the deviation (stable; the record's key).
+    rule : MISRA C:2012 rule number (advisory rules only).
+    files : regular expression on the file name where the deviation applies.
+    construct : regular expression matched against the flagged source line (stripped); every line
+        of a matching file that matches it is one finding.
+    rationale : why the construct is kept (our words, not the rule's).
+    """
+
+    ident: str
+    rule: str
+    files: str
+    construct: str
+    rationale: str
+
+
+DEVIATIONS: tuple[Deviation, ...] = (
+    Deviation(
+        "ieee-bits-union", "19.2", r"_(upper|current)\.c$", r"^typedef union \{$",
+        "The input checks read the IEEE-754 bits of a float/double through a union (the C99 way "
+        "to reinterpret an object's representation without pointer casts, which rules 11.3/11.5 "
+        "forbid). The test on integer bits keeps the NaN/Inf guard alive under -ffast-math, "
+        "where a floating comparison may be removed. Only the unsigned member is read after the "
+        "floating member was written; no value of the union is passed between functions."),
+)
+
+
+def deviation_record(files: dict[str, bytes]) -> list[dict]:
+    """The deviations that apply to the C files of an emission (from their text alone).
+
+    Returns
+    -------
+    [{id, rule, category, rationale, files: {name: number of flagged lines}}] for every
+    deviation with at least one match, in the order of :data:`DEVIATIONS`.
+    """
+    rec = []
+    for d in DEVIATIONS:
+        counts = {}
+        for name in sorted(files):
+            if "/" in name or not name.endswith((".c", ".h")) or not re.search(d.files, name):
+                continue
+            n = sum(1 for ln in files[name].decode(errors="replace").splitlines()
+                    if re.search(d.construct, ln.strip()))
+            if n:
+                counts[name] = n
+        if counts:
+            rec.append({"id": d.ident, "rule": d.rule, "category": CATEGORY[d.rule],
+                        "rationale": d.rationale, "files": counts})
+    return rec
+
+
+def match_deviation(f: Finding) -> Deviation | None:
+    """The deviation that covers a finding, if any."""
+    for d in DEVIATIONS:
+        if d.rule == f.rule and re.search(d.files, f.file) and re.search(d.construct, f.text):
+            return d
+    return None
+
+
+def live_record(findings) -> dict[tuple[str, str], int]:
+    """{(deviation id, file): count} of live findings covered by a deviation."""
+    c: Counter = Counter()
+    for f in findings:
+        d = match_deviation(f)
+        if d is not None:
+            c[(d.ident, f.file)] += 1
+    return dict(c)
+
+
+def static_record(record: list[dict]) -> dict[tuple[str, str], int]:
+    """{(deviation id, file): count} of a :func:`deviation_record`."""
+    return {(r["id"], name): n for r in record for name, n in r["files"].items()}
+
+
+def summary(files: dict[str, bytes]) -> dict:
+    """The ``misra`` section of an emission's manifest: how it was checked, the count of findings
+    by category (the mandatory and required counts are zero by construction: the CI test fails
+    otherwise) and the deviation record. Static: needs no cppcheck."""
+    rec = deviation_record(files)
+    checked = sorted(n for n in files if n.endswith(".c") and "/" not in n)
+    return {
+        "standard": "MISRA C:2012 (Amendments 1 and 2)",
+        "checked_with": f"cppcheck {CPPCHECK_VERSION} misra addon; clang-tidy {CLANG_TIDY_CHECKS}",
+        "checked_files": checked,
+        "findings": {"mandatory": 0, "required": 0,
+                     "advisory": sum(sum(r["files"].values()) for r in rec)},
+        "deviations": rec,
+        "record": "MISRA_DEVIATIONS.md",
+    }
+
+
+def deviations_markdown(files: dict[str, bytes], title: str) -> str:
+    """``MISRA_DEVIATIONS.md``: the deviation record of an emission, for an assessor."""
+    s = summary(files)
+    lines = [f"# MISRA C:2012 deviation record: {title}", "",
+             f"Checked with {s['checked_with']} (sil_tests/test_misra.py runs both on every "
+             "precision and target; it fails if a finding is not listed here or an entry is stale).",
+             "", "Files checked: " + ", ".join(f"`{n}`" for n in s["checked_files"]) + ".", "",
+             f"Findings: mandatory {s['findings']['mandatory']}, required {s['findings']['required']}, "
+             f"advisory {s['findings']['advisory']} (all listed below). clang-tidy: none.", ""]
+    if not s["deviations"]:
+        lines += ["No deviations.", ""]
+    for r in s["deviations"]:
+        where = ", ".join(f"`{n}` ({k}x)" for n, k in r["files"].items())
+        lines += [f"## Rule {r['rule']} ({r['category']}): {r['id']}", "", f"Where: {where}.", "",
+                  r["rationale"], ""]
+    return "\n".join(lines).rstrip() + "\n"
