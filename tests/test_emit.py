@@ -145,10 +145,10 @@ def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():
     dd = _em("S3").discrete
     assert dd.Ad[0, 1] == 0.0 and dd.Ad[1, 0] == 0.0 and dd.Ad[2, 3] != 0.0
     f3 = _em("S3").files["regen_s3_upper.c"].decode()
-    assert "AD[0][0] * x0 + AD[0][1] * x1;" in f3 and "AD[1][0] * x0 + AD[1][1] * x1;" in f3
+    assert "(AD[0][0] * x0) + (AD[0][1] * x1);" in f3 and "(AD[1][0] * x0) + (AD[1][1] * x1);" in f3
     assert "AD[0][2]" not in f3 and "AD[2][0]" not in f3
     d3 = _em("S3", "double").files["regen_s3_upper.c"].decode()
-    assert "AD[0][1]" not in d3 and "AD[1][0]" not in d3 and "AD[0][0] * x0;" in d3
+    assert "AD[0][1]" not in d3 and "AD[1][0]" not in d3 and "(AD[0][0] * x0);" in d3
     assert "AD[0][2]" not in _em("S1").files["regen_s1_upper.c"].decode()
 
 
