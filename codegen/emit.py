@@ -17,6 +17,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``<prefix>_ctrl.h/.c``  two-layer composition at the current-loop rate: ``<prefix>_ctrl_*``;
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
+``MISRA_DEVIATIONS.md`` the MISRA C:2012 deviation record (:mod:`codegen.misra`);
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
@@ -36,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, misra
 from .designs import DEFAULT_SCHEMES, design_for
 from .errors import ConfigError
 from .templating import environment
@@ -523,6 +524,10 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
         report = files.get(f"{target}_build.json")
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)
+    # MISRA C:2012 deviation record (static: from the emitted text; sil_tests/test_misra.py checks
+    # it against cppcheck's misra addon)
+    files["MISRA_DEVIATIONS.md"] = misra.deviations_markdown(files, f"{prefix} ({precision}, {target})").encode()
+    extra["misra"] = misra.summary(files)
     man = manifest(dd, precision, target, files, extra)
     files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)

@@ -30,7 +30,10 @@ from .errors import UserError
 #: cppcheck release the deviation records were verified with (sil_tests/test_misra.py)
 CPPCHECK_VERSION = "2.10"
 CHECKS = "cppcheck --addon=misra (MISRA C:2012 incl. Amendments 1-2), C99"
-CLANG_TIDY_CHECKS = "-*,clang-analyzer-*,bugprone-*"
+#: bugprone-easily-swappable-parameters is left out: it flags every API taking two physical
+#: quantities of the same type (stroke and body velocity, i_ref and i_meas); the order is fixed
+#: by the header's parameter names and units, and changing the types would break the API
+CLANG_TIDY_CHECKS = "-*,clang-analyzer-*,bugprone-*,-bugprone-easily-swappable-parameters"
 INSTALL_HINT = {"cppcheck": "apt-get install cppcheck", "clang-tidy": "apt-get install clang-tidy"}
 
 
@@ -218,14 +221,81 @@ class Deviation:
     rationale: str
 
 
+FIXED_C = r"^regen_s\d+_fx(16|32)\.c$"
+FIXED_H = r"^regen_s\d+_fx(16|32)\.h$"
+FIXED_SI = r"^regen_s\d+_fx(16|32)_si\.c$"
+
 DEVIATIONS: tuple[Deviation, ...] = (
+    # ---- controller (float, double, fixed point) ----
     Deviation(
-        "ieee-bits-union", "19.2", r"_(upper|current)\.c$", r"^typedef union \{$",
-        "The input checks read the IEEE-754 bits of a float/double through a union (the C99 way "
-        "to reinterpret an object's representation without pointer casts, which rules 11.3/11.5 "
-        "forbid). The test on integer bits keeps the NaN/Inf guard alive under -ffast-math, "
-        "where a floating comparison may be removed. Only the unsigned member is read after the "
-        "floating member was written; no value of the union is passed between functions."),
+        "ieee-bits-union", "19.2", r"^regen_s\d+(_upper|_current|_fx(16|32)_si)\.c$",
+        r"^(typedef union \{|\w+_real_bits r;|\w+_double_bits b;)$",
+        "The NaN/Inf and range checks read the IEEE-754 bits of a float/double through a union "
+        "(reported at the union type and at the local object): the C99 way to look at an "
+        "object's representation without the pointer casts that rules 11.3/11.5 forbid, and "
+        "unlike a floating comparison the integer test is not removed under -ffast-math. The "
+        "floating member is written and only the unsigned member read, inside one helper; no "
+        "union value leaves it."),
+    Deviation(
+        "fx-shift-check", "2.3", FIXED_C, r"_arith_shift_check\[",
+        "A never-used typedef is the C99 form of a static assertion: its array size is negative, "
+        "so the file does not compile, on a compiler whose >> of a negative value is not "
+        "arithmetic (the rounding shifts of the fixed-point arithmetic rely on it)."),
+    Deviation(
+        "fx-guard-return", "15.5", FIXED_C, r"^return 0;$",
+        "The fixed-point step functions return the safe output 0 at once when an input is "
+        "outside its plausibility range, before any state is read or written; the guard stays "
+        "next to its test and the rest of the function is the straight-line arithmetic the "
+        "bit-true model mirrors operation by operation."),
+    Deviation(
+        "fx-ref-clamp", "17.8", FIXED_C, r"^i_ref = -?REGEN_S\d+_FX(16|32)_I_MAX;$",
+        "The current step limits its i_ref parameter in place (defence in depth behind the upper "
+        "layer's limit); the parameter is a value copy, the caller's variable is untouched, and "
+        "the bit-true model performs the same clamp on the same name."),
+    Deviation(
+        "fx-api-linkage", "8.7", FIXED_C,
+        r"^(void|int(16|32)_t) regen_s\d+_fx(16|32)_(upper_step|current_step|ctrl_reset)\(",
+        "The upper and current-loop steps and the reset are the integrator's API (declared in the "
+        "header, called by the application, which is not part of the emission); external "
+        "linkage is what lets the layers run on separate tasks or processors."),
+    Deviation(
+        "fx-interface-macros", "2.5", FIXED_H,
+        r"^#define REGEN_S\d+_FX(16|32)_(STROKE_FRAC|BODY_VELOCITY_FRAC|I_REF_FRAC|I_MEAS_FRAC|"
+        r"VOLTAGE_FRAC|U_MAX) ",
+        "The Q-format exponents and the supply limit are part of the header's interface: the "
+        "integrator's code scales sensor values with them (the generated SI conversions use the "
+        "same numbers as literals)."),
+    # ---- Cortex-M startup and semihosting (test harness shipped with a target emission) ----
+    Deviation(
+        "linker-symbols", "8.11", r"^startup\.c$", r"^extern uint32_t regen_",
+        "The section boundaries are symbols defined by the linker script; they have no C size, "
+        "so they are declared as arrays of unknown size (only their addresses are used)."),
+    Deviation(
+        "linker-symbol-addresses", "11.4", r"^startup\.c$",
+        r"(\(uintptr_t\)regen_(stack_top|data_end|bss_end)|^\*\(volatile uint32_t \*\)0xE000ED88u)",
+        "The reset handler converts the linker's section symbols to addresses (vector table, "
+        "section sizes) and writes the FPU access register CPACR at its architectural address "
+        "0xE000ED88: conversions between pointers and integers are inherent to start-up code."),
+    Deviation(
+        "semihost-arguments", "11.4", r"^semihost\.c$", r"^(open_args\[0\]|write_args\[1\]) = \(uintptr_t\)",
+        "The ARM semihosting interface takes its arguments as a block of machine words, "
+        "pointers included; the harness passes the console name and the buffer as addresses."),
+    # ---- CAN frame code (susp_can.c/.h, susp_nodes.c/.h) ----
+    Deviation(
+        "can-guard-return", "15.5", r"^susp_can\.c$", r"^return (-1|SUSP_CAN_RX_[A-Z_]+|rlo|rhi);",
+        "The pack/unpack/check functions return an error code at the first failed check (null "
+        "pointer, DLC, CRC, counter, reserved bits, range) before the output is written, in the "
+        "order AUTOSAR E2E profile 1 specifies; the saturating encoder returns the limit it hit."),
+    Deviation(
+        "can-signal-api", "8.7", r"^susp_can\.c$", r"^(int32_t|double) susp_can_\w+_(encode|decode)\(",
+        "The per-signal encode/decode functions are the frame API generated from the DBC for any "
+        "node (the two example nodes use the packed-frame functions only)."),
+    Deviation(
+        "can-dbc-macros", "2.5", r"^susp_(can|nodes)\.h$",
+        r"^#define (SUSP_CAN_\w+_(MIN|MAX|FACTOR) \(|SUSP_CAN_CYCLE_US |SUSP_DRIVE_FAULT_CMD_TIMEOUT )",
+        "The physical ranges, scale factors and cycle time of each signal, and the status bit "
+        "of a command timeout, are the DBC's facts published for the integrator's code; the "
+        "generated code itself uses them as literals or through the frame fields."),
 )
 
 

@@ -6,8 +6,8 @@
 #include <stdint.h>
 #include "semihost.h"
 
-extern uint32_t __data_load[], __data_start[], __data_end[], __bss_start[], __bss_end[];
-extern uint32_t __stack_top[];
+extern uint32_t regen_data_load[], regen_data_start[], regen_data_end[], regen_bss_start[], regen_bss_end[];
+extern uint32_t regen_stack_top[];
 int main(void);
 void Reset_Handler(void);
 void Fault_Handler(void);
@@ -15,7 +15,7 @@ extern const uintptr_t vector_table[16];
 
 __attribute__((section(".vectors"), used))
 const uintptr_t vector_table[16] = {
-    (uintptr_t)__stack_top,
+    (uintptr_t)regen_stack_top,
     (uintptr_t)Reset_Handler,
     (uintptr_t)Fault_Handler, /* NMI */
     (uintptr_t)Fault_Handler, /* HardFault */
@@ -33,14 +33,14 @@ const uintptr_t vector_table[16] = {
 void Reset_Handler(void)
 {
     /* the linker symbols delimit the sections: their sizes in words from their addresses */
-    const uintptr_t data_words = ((uintptr_t)__data_end - (uintptr_t)__data_start) / sizeof(uint32_t);
-    const uintptr_t bss_words = ((uintptr_t)__bss_end - (uintptr_t)__bss_start) / sizeof(uint32_t);
+    const uintptr_t data_words = ((uintptr_t)regen_data_end - (uintptr_t)regen_data_start) / sizeof(uint32_t);
+    const uintptr_t bss_words = ((uintptr_t)regen_bss_end - (uintptr_t)regen_bss_start) / sizeof(uint32_t);
     uintptr_t i;
     for (i = 0u; i < data_words; ++i) {
-        __data_start[i] = __data_load[i];
+        regen_data_start[i] = regen_data_load[i];
     }
     for (i = 0u; i < bss_words; ++i) {
-        __bss_start[i] = 0u;
+        regen_bss_start[i] = 0u;
     }
 #if defined(__ARM_FP)
     /* CPACR: full access to CP10 and CP11 (the FPU) before any floating-point instruction */

@@ -31,7 +31,7 @@ extern "C" {
 #endif
 
 /* Number of controller states (modal realization). */
-#define REGEN_S1_UPPER_NSTATES 4
+#define REGEN_S1_UPPER_NSTATES 4u
 
 /* Instance: owned by the caller, one per suspension corner. */
 typedef struct {

@@ -45,6 +45,6 @@ regen_s2_real regen_s2_ctrl_step(regen_s2_ctrl_instance *s, regen_s2_real stroke
     if (s->tick == 0u) {
         s->i_ref = regen_s2_upper_step(&s->upper, stroke, body_velocity);
     }
-    s->tick = (s->tick + 1u < REGEN_S2_CTRL_RATIO) ? s->tick + 1u : 0u;
+    s->tick = ((s->tick + 1u) < REGEN_S2_CTRL_RATIO) ? (s->tick + 1u) : 0u;
     return regen_s2_current_step(&s->current, s->i_ref, i_meas);
 }

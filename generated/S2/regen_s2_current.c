@@ -49,13 +49,13 @@
 typedef union {
     regen_s2_real value;
     uint32_t bits;
-} current_real_bits;
+} regen_s2_current_real_bits;
 
 #define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
 
-static uint32_t current_magnitude_bits(regen_s2_real x)
+static uint32_t regen_s2_current_magnitude_bits(regen_s2_real x)
 {
-    current_real_bits r;
+    regen_s2_current_real_bits r;
     r.value = x;
     return r.bits & 0x7FFFFFFFu;
 }
@@ -74,40 +74,48 @@ void regen_s2_current_reset(regen_s2_current_instance *s)
 
 regen_s2_real regen_s2_current_step(regen_s2_current_instance *s, regen_s2_real i_ref, regen_s2_real i_meas)
 {
-    const uint32_t i_ref_mag = current_magnitude_bits(i_ref);
-    const uint32_t i_meas_mag = current_magnitude_bits(i_meas);
-    regen_s2_real u_unsat;
+    const uint32_t i_ref_mag = regen_s2_current_magnitude_bits(i_ref);
+    const uint32_t i_meas_mag = regen_s2_current_magnitude_bits(i_meas);
     regen_s2_real u;
-    regen_s2_real e;
 
     /* NaN/Inf inputs or an implausible measurement (integer tests of the bits): safe 0 V,
      * integral held. */
-    if (i_ref_mag >= EXPONENT_ONES || i_meas_mag > I_RANGE_BITS) {
-        s->status = (i_ref_mag >= EXPONENT_ONES || i_meas_mag >= EXPONENT_ONES)
-                        ? REGEN_S2_STATUS_NONFINITE : REGEN_S2_STATUS_RANGE;
+    if ((i_ref_mag >= EXPONENT_ONES) || (i_meas_mag > I_RANGE_BITS)) {
+        if ((i_ref_mag >= EXPONENT_ONES) || (i_meas_mag >= EXPONENT_ONES)) {
+            s->status = REGEN_S2_STATUS_NONFINITE;
+        } else {
+            s->status = REGEN_S2_STATUS_RANGE;
+        }
         s->faults |= s->status;
-        return 0.0f;
-    }
-    s->status = 0u;
-    /* defence in depth: the upper layer already limits i_ref */
-    if (i_ref > I_MAX) {
-        i_ref = I_MAX;
-    } else if (i_ref < -I_MAX) {
-        i_ref = -I_MAX;
-    }
+        u = 0.0f;
+    } else {
+        regen_s2_real i_lim;  /* i_ref within +/- I_MAX (the parameter itself is not modified) */
+        regen_s2_real u_unsat;
+        regen_s2_real e;
+        s->status = 0u;
+        /* defence in depth: the upper layer already limits i_ref */
+        if (i_ref > I_MAX) {
+            i_lim = I_MAX;
+        } else if (i_ref < -I_MAX) {
+            i_lim = -I_MAX;
+        } else {
+            i_lim = i_ref;
+        }
 
-    u_unsat = -K1 * i_meas - K2 * s->sigma;
-    u = u_unsat;
-    if (u > U_MAX) {
-        u = U_MAX;
-    } else if (u < -U_MAX) {
-        u = -U_MAX;
+        u_unsat = ((-K1) * i_meas) - (K2 * s->sigma);
+        if (u_unsat > U_MAX) {
+            u = U_MAX;
+        } else if (u_unsat < -U_MAX) {
+            u = -U_MAX;
+        } else {
+            u = u_unsat;
+        }
+        if (u != u_unsat) {
+            s->status = REGEN_S2_STATUS_SATURATED;
+        }
+        e = i_meas - i_lim;
+        s->sigma += TS * (e + (KAW * (u_unsat - u)));
+        s->faults |= s->status;
     }
-    if (u != u_unsat) {
-        s->status = REGEN_S2_STATUS_SATURATED;
-    }
-    e = i_meas - i_ref;
-    s->sigma += TS * (e + KAW * (u_unsat - u));
-    s->faults |= s->status;
     return u;
 }

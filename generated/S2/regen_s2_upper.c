@@ -33,20 +33,6 @@
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
  * realization are not computed.
  */
-static const regen_s2_real AD[4][4] = {
-    { 0.951111555f, 0.088410683f, 0.0f, 0.0f },
-    { -0.088410683f, 0.951111555f, 0.0f, 0.0f },
-    { 0.0f, 0.0f, 0.435340077f, 0.900230706f },
-    { 0.0f, 0.0f, -0.900230706f, 0.435340077f }
-};
-static const regen_s2_real BD[4][2] = {
-    { -72.6852493f, 1.64517248f },
-    { 111.202255f, -4.17305803f },
-    { -1.27938068f, -0.0672013089f },
-    { 1.08022928f, 0.323162824f }
-};
-static const regen_s2_real CD[4] = { 0.343339056f, 0.0f, 0.0185776018f, 0.0f };
-static const regen_s2_real DD[2] = { -186.84314f, -0.588100553f };
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
@@ -61,13 +47,13 @@ static const regen_s2_real DD[2] = { -186.84314f, -0.588100553f };
 typedef union {
     regen_s2_real value;
     uint32_t bits;
-} upper_real_bits;
+} regen_s2_upper_real_bits;
 
 #define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
 
-static uint32_t upper_magnitude_bits(regen_s2_real x)
+static uint32_t regen_s2_upper_magnitude_bits(regen_s2_real x)
 {
-    upper_real_bits r;
+    regen_s2_upper_real_bits r;
     r.value = x;
     return r.bits & 0x7FFFFFFFu;
 }
@@ -89,35 +75,52 @@ void regen_s2_upper_reset(regen_s2_upper_instance *s)
 
 regen_s2_real regen_s2_upper_step(regen_s2_upper_instance *s, regen_s2_real stroke, regen_s2_real body_velocity)
 {
+    static const regen_s2_real AD[4][4] = {
+        { 0.951111555f, 0.088410683f, 0.0f, 0.0f },
+        { -0.088410683f, 0.951111555f, 0.0f, 0.0f },
+        { 0.0f, 0.0f, 0.435340077f, 0.900230706f },
+        { 0.0f, 0.0f, -0.900230706f, 0.435340077f }
+    };
+    static const regen_s2_real BD[4][2] = {
+        { -72.6852493f, 1.64517248f },
+        { 111.202255f, -4.17305803f },
+        { -1.27938068f, -0.0672013089f },
+        { 1.08022928f, 0.323162824f }
+    };
+    static const regen_s2_real CD[4] = { 0.343339056f, 0.0f, 0.0185776018f, 0.0f };
+    static const regen_s2_real DD[2] = { -186.84314f, -0.588100553f };
     const regen_s2_real x0 = s->xi[0];
     const regen_s2_real x1 = s->xi[1];
     const regen_s2_real x2 = s->xi[2];
     const regen_s2_real x3 = s->xi[3];
-    const uint32_t stroke_mag = upper_magnitude_bits(stroke);
-    const uint32_t velocity_mag = upper_magnitude_bits(body_velocity);
+    const uint32_t stroke_mag = regen_s2_upper_magnitude_bits(stroke);
+    const uint32_t velocity_mag = regen_s2_upper_magnitude_bits(body_velocity);
     regen_s2_real i_ref;
 
     /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
      * was and the output is the safe 0 A. */
-    if (stroke_mag > STROKE_RANGE_BITS || velocity_mag > VEL_RANGE_BITS) {
-        s->status = (stroke_mag >= EXPONENT_ONES || velocity_mag >= EXPONENT_ONES)
-                        ? REGEN_S2_STATUS_NONFINITE : REGEN_S2_STATUS_RANGE;
+    if ((stroke_mag > STROKE_RANGE_BITS) || (velocity_mag > VEL_RANGE_BITS)) {
+        if ((stroke_mag >= EXPONENT_ONES) || (velocity_mag >= EXPONENT_ONES)) {
+            s->status = REGEN_S2_STATUS_NONFINITE;
+        } else {
+            s->status = REGEN_S2_STATUS_RANGE;
+        }
         s->faults |= s->status;
-        return 0.0f;
-    }
+        i_ref = 0.0f;
+    } else {
+        i_ref = (CD[0] * x0) + (CD[2] * x2) + (DD[0] * stroke) + (DD[1] * body_velocity);
+        s->xi[0] = (BD[0][0] * stroke) + (BD[0][1] * body_velocity) + (AD[0][0] * x0) + (AD[0][1] * x1);
+        s->xi[1] = (BD[1][0] * stroke) + (BD[1][1] * body_velocity) + (AD[1][0] * x0) + (AD[1][1] * x1);
+        s->xi[2] = (BD[2][0] * stroke) + (BD[2][1] * body_velocity) + (AD[2][2] * x2) + (AD[2][3] * x3);
+        s->xi[3] = (BD[3][0] * stroke) + (BD[3][1] * body_velocity) + (AD[3][2] * x2) + (AD[3][3] * x3);
 
-    i_ref = CD[0] * x0 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
-    s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
-    s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][0] * x0 + AD[1][1] * x1;
-    s->xi[2] = BD[2][0] * stroke + BD[2][1] * body_velocity + AD[2][2] * x2 + AD[2][3] * x3;
-    s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
-
-    s->status = 0u;
-    /* one comparison of the magnitude on the common (unsaturated) path */
-    if (fabsf(i_ref) > I_MAX) {
-        i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
-        s->status = REGEN_S2_STATUS_SATURATED;
-        s->faults |= REGEN_S2_STATUS_SATURATED;
+        s->status = 0u;
+        /* one comparison of the magnitude on the common (unsaturated) path */
+        if (fabsf(i_ref) > I_MAX) {
+            i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
+            s->status = REGEN_S2_STATUS_SATURATED;
+            s->faults |= REGEN_S2_STATUS_SATURATED;
+        }
     }
     return i_ref;
 }

@@ -45,6 +45,6 @@ regen_s3_real regen_s3_ctrl_step(regen_s3_ctrl_instance *s, regen_s3_real stroke
     if (s->tick == 0u) {
         s->i_ref = regen_s3_upper_step(&s->upper, stroke, body_velocity);
     }
-    s->tick = (s->tick + 1u < REGEN_S3_CTRL_RATIO) ? s->tick + 1u : 0u;
+    s->tick = ((s->tick + 1u) < REGEN_S3_CTRL_RATIO) ? (s->tick + 1u) : 0u;
     return regen_s3_current_step(&s->current, s->i_ref, i_meas);
 }

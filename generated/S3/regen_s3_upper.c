@@ -36,20 +36,6 @@
  * every row the same shape, so the compiler computes the rows in one SIMD register (fewer
  * instructions; the added products are exactly zero).
  */
-static const regen_s3_real AD[4][4] = {
-    { 0.406676471f, 0.0f, 0.0f, 0.0f },
-    { 0.0f, 0.946621954f, 0.0f, 0.0f },
-    { 0.0f, 0.0f, 0.97893846f, 0.0585974902f },
-    { 0.0f, 0.0f, -0.0585974902f, 0.97893846f }
-};
-static const regen_s3_real BD[4][2] = {
-    { -17.1326599f, -0.349161386f },
-    { -2.04506946f, -2.15838909f },
-    { -13.6620913f, -0.0202322975f },
-    { 5.85542822f, 0.199404851f }
-};
-static const regen_s3_real CD[4] = { 0.0361105278f, 0.119965605f, 0.0286751147f, 0.0f };
-static const regen_s3_real DD[2] = { 10.8661709f, 0.0551646426f };
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
@@ -64,13 +50,13 @@ static const regen_s3_real DD[2] = { 10.8661709f, 0.0551646426f };
 typedef union {
     regen_s3_real value;
     uint32_t bits;
-} upper_real_bits;
+} regen_s3_upper_real_bits;
 
 #define EXPONENT_ONES 0x7F800000u  /* magnitude bits of +Inf; above: NaN */
 
-static uint32_t upper_magnitude_bits(regen_s3_real x)
+static uint32_t regen_s3_upper_magnitude_bits(regen_s3_real x)
 {
-    upper_real_bits r;
+    regen_s3_upper_real_bits r;
     r.value = x;
     return r.bits & 0x7FFFFFFFu;
 }
@@ -92,35 +78,52 @@ void regen_s3_upper_reset(regen_s3_upper_instance *s)
 
 regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stroke, regen_s3_real body_velocity)
 {
+    static const regen_s3_real AD[4][4] = {
+        { 0.406676471f, 0.0f, 0.0f, 0.0f },
+        { 0.0f, 0.946621954f, 0.0f, 0.0f },
+        { 0.0f, 0.0f, 0.97893846f, 0.0585974902f },
+        { 0.0f, 0.0f, -0.0585974902f, 0.97893846f }
+    };
+    static const regen_s3_real BD[4][2] = {
+        { -17.1326599f, -0.349161386f },
+        { -2.04506946f, -2.15838909f },
+        { -13.6620913f, -0.0202322975f },
+        { 5.85542822f, 0.199404851f }
+    };
+    static const regen_s3_real CD[4] = { 0.0361105278f, 0.119965605f, 0.0286751147f, 0.0f };
+    static const regen_s3_real DD[2] = { 10.8661709f, 0.0551646426f };
     const regen_s3_real x0 = s->xi[0];
     const regen_s3_real x1 = s->xi[1];
     const regen_s3_real x2 = s->xi[2];
     const regen_s3_real x3 = s->xi[3];
-    const uint32_t stroke_mag = upper_magnitude_bits(stroke);
-    const uint32_t velocity_mag = upper_magnitude_bits(body_velocity);
+    const uint32_t stroke_mag = regen_s3_upper_magnitude_bits(stroke);
+    const uint32_t velocity_mag = regen_s3_upper_magnitude_bits(body_velocity);
     regen_s3_real i_ref;
 
     /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
      * was and the output is the safe 0 A. */
-    if (stroke_mag > STROKE_RANGE_BITS || velocity_mag > VEL_RANGE_BITS) {
-        s->status = (stroke_mag >= EXPONENT_ONES || velocity_mag >= EXPONENT_ONES)
-                        ? REGEN_S3_STATUS_NONFINITE : REGEN_S3_STATUS_RANGE;
+    if ((stroke_mag > STROKE_RANGE_BITS) || (velocity_mag > VEL_RANGE_BITS)) {
+        if ((stroke_mag >= EXPONENT_ONES) || (velocity_mag >= EXPONENT_ONES)) {
+            s->status = REGEN_S3_STATUS_NONFINITE;
+        } else {
+            s->status = REGEN_S3_STATUS_RANGE;
+        }
         s->faults |= s->status;
-        return 0.0f;
-    }
+        i_ref = 0.0f;
+    } else {
+        i_ref = (CD[0] * x0) + (CD[1] * x1) + (CD[2] * x2) + (DD[0] * stroke) + (DD[1] * body_velocity);
+        s->xi[0] = (BD[0][0] * stroke) + (BD[0][1] * body_velocity) + (AD[0][0] * x0) + (AD[0][1] * x1);
+        s->xi[1] = (BD[1][0] * stroke) + (BD[1][1] * body_velocity) + (AD[1][0] * x0) + (AD[1][1] * x1);
+        s->xi[2] = (BD[2][0] * stroke) + (BD[2][1] * body_velocity) + (AD[2][2] * x2) + (AD[2][3] * x3);
+        s->xi[3] = (BD[3][0] * stroke) + (BD[3][1] * body_velocity) + (AD[3][2] * x2) + (AD[3][3] * x3);
 
-    i_ref = CD[0] * x0 + CD[1] * x1 + CD[2] * x2 + DD[0] * stroke + DD[1] * body_velocity;
-    s->xi[0] = BD[0][0] * stroke + BD[0][1] * body_velocity + AD[0][0] * x0 + AD[0][1] * x1;
-    s->xi[1] = BD[1][0] * stroke + BD[1][1] * body_velocity + AD[1][0] * x0 + AD[1][1] * x1;
-    s->xi[2] = BD[2][0] * stroke + BD[2][1] * body_velocity + AD[2][2] * x2 + AD[2][3] * x3;
-    s->xi[3] = BD[3][0] * stroke + BD[3][1] * body_velocity + AD[3][2] * x2 + AD[3][3] * x3;
-
-    s->status = 0u;
-    /* one comparison of the magnitude on the common (unsaturated) path */
-    if (fabsf(i_ref) > I_MAX) {
-        i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
-        s->status = REGEN_S3_STATUS_SATURATED;
-        s->faults |= REGEN_S3_STATUS_SATURATED;
+        s->status = 0u;
+        /* one comparison of the magnitude on the common (unsaturated) path */
+        if (fabsf(i_ref) > I_MAX) {
+            i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
+            s->status = REGEN_S3_STATUS_SATURATED;
+            s->faults |= REGEN_S3_STATUS_SATURATED;
+        }
     }
     return i_ref;
 }
