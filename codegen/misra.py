@@ -372,6 +372,11 @@ def deviations_markdown(files: dict[str, bytes], title: str) -> str:
              "", "Files checked: " + ", ".join(f"`{n}`" for n in s["checked_files"]) + ".", "",
              f"Findings: mandatory {s['findings']['mandatory']}, required {s['findings']['required']}, "
              f"advisory {s['findings']['advisory']} (all listed below). clang-tidy: none.", ""]
+    if "susp_can.c" in s["checked_files"]:
+        lines += ["The Linux-only programs (`susp_ecu_main.c`, `susp_drive_main.c`, `can_socket.c`: "
+                  "SocketCAN, stdio, signal handling) are test and demonstration harness code, not "
+                  "part of an ECU: they use the standard library against rules 21.x and are not "
+                  "claimed MISRA compliant (cppcheck also reports rules 17.7, 10.x and 15.7 there).", ""]
     if not s["deviations"]:
         lines += ["No deviations.", ""]
     for r in s["deviations"]:

@@ -164,6 +164,15 @@ def test_deviations_are_advisory_and_categories_are_complete():
     assert misra.category("9.1") == "mandatory"
 
 
+def test_can_sources_ship_their_record(can_files):
+    from codegen.canbus import dbc, nodes
+    prm = P.load(None)
+    text = nodes.node_sources(dbc.network(prm), emit.build(prm, "S1"))["MISRA_DEVIATIONS.md"].decode()
+    rec = misra.deviation_record(can_files)
+    assert rec and all(f"Rule {r['rule']} ({r['category']}): {r['id']}" in text for r in rec)
+    assert "mandatory 0, required 0" in text
+
+
 @pytest.mark.slow
 def test_clang_tidy_clean(emissions, can_files, tmp_path):
     _need("clang-tidy")

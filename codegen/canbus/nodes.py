@@ -15,6 +15,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import misra
 from ..errors import UserError
 from .dbc import Network, _env
 from .frames import CFLAGS_STRICT, context, frame_sources
@@ -60,6 +61,9 @@ def node_sources(net: Network, emission) -> dict[str, bytes]:
     for name, data in emission.files.items():
         if name.endswith((".c", ".h")) and "/" not in name:
             files[name] = data
+    # MISRA C:2012 record of the frame and node logic (what goes onto the ECUs)
+    checked = {n: files[n] for n in files if n in PORTABLE or n in ("susp_can.h", "susp_nodes.h")}
+    files["MISRA_DEVIATIONS.md"] = misra.deviations_markdown(checked, "CAN frame and node logic").encode()
     return files
 
 
