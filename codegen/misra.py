@@ -82,6 +82,23 @@ def category(rule: str) -> str:
     return CATEGORY[rule]
 
 
+#: the rules cppcheck 2.10's misra addon implements itself (its ``misra_<n>_<i>`` checks)
+ADDON_RULES: tuple[str, ...] = tuple("""
+1.4 2.2 2.3 2.4 2.5 2.7 3.1 3.2 4.1 4.2 5.1 5.2 5.4 5.5 5.6 5.7 5.8 5.9 6.1 6.2 7.1 7.2 7.3
+7.4 8.1 8.2 8.4 8.5 8.6 8.7 8.8 8.9 8.10 8.11 8.12 8.14 9.2 9.3 9.4 9.5 10.1 10.2 10.3 10.4
+10.5 10.6 10.7 10.8 11.1 11.2 11.3 11.4 11.5 11.6 11.7 11.8 11.9 12.1 12.2 12.3 12.4 13.1 13.3
+13.4 13.5 13.6 14.1 14.2 14.4 15.1 15.2 15.3 15.4 15.5 15.6 15.7 16.1 16.2 16.3 16.4 16.5 16.6
+16.7 17.1 17.2 17.3 17.6 17.7 17.8 18.4 18.5 18.7 18.8 19.2 20.1 20.2 20.3 20.4 20.5 20.7 20.8
+20.9 20.10 20.11 20.12 20.13 20.14 21.1 21.2 21.3 21.4 21.5 21.6 21.7 21.8 21.9 21.10 21.11
+21.12 21.14 21.15 21.16 21.19 21.20 21.21 22.5 22.7 22.8 22.9 22.10
+""".split())
+
+
+def _rule_key(rule: str) -> tuple[int, int]:
+    a, b = rule.split(".")
+    return int(a), int(b)
+
+
 #: cppcheck core checks that the misra addon leaves to cppcheck itself (misra.py
 #: getCppcheckRules): message id -> MISRA rule
 CORE_RULE = {"alwaysFalse": "14.3", "alwaysTrue": "14.3", "duplicateBreak": "2.1",
@@ -356,6 +373,12 @@ def summary(files: dict[str, bytes]) -> dict:
         "standard": "MISRA C:2012 (Amendments 1 and 2)",
         "checked_with": f"cppcheck {CPPCHECK_VERSION} misra addon; clang-tidy {CLANG_TIDY_CHECKS}",
         "checked_files": checked,
+        "rules_checked": {
+            "addon": list(ADDON_RULES),
+            "cppcheck_core": sorted(set(CORE_RULE.values()), key=_rule_key),
+            "by_category": {c: sum(1 for r in set(ADDON_RULES) | set(CORE_RULE.values())
+                                   if CATEGORY[r] == c) for c in ("mandatory", "required", "advisory")},
+        },
         "findings": {"mandatory": 0, "required": 0,
                      "advisory": sum(sum(r["files"].values()) for r in rec)},
         "deviations": rec,

@@ -119,6 +119,18 @@ def test_cppcheck_is_the_version_the_record_was_made_with():
         f"{misra.CPPCHECK_VERSION}: rerun this test and update codegen/misra.py")
 
 
+def test_the_rule_list_of_the_summary_is_the_installed_addons():
+    """manifest ``misra.rules_checked.addon`` (static) = the misra_<n>_<i> checks of the addon."""
+    _need("cppcheck")
+    import glob
+    found = sorted(glob.glob("/usr/lib/*/cppcheck/addons/misra.py") + glob.glob("/usr/share/cppcheck/addons/misra.py")
+                   + glob.glob("/usr/lib/cppcheck/addons/misra.py"))
+    assert found, "cppcheck's misra addon (misra.py) not found: apt-get install cppcheck"
+    rules = set(re.findall(r"^\s*def misra_(\d+)_(\d+)\(", Path(found[0]).read_text(), re.M))
+    assert {f"{a}.{b}" for a, b in rules} == set(misra.ADDON_RULES)
+    assert all(r in misra.CATEGORY for r in misra.ADDON_RULES)
+
+
 def test_every_generated_controller_file_is_covered(emissions):
     """All precisions, every target's distinct C, and the target support files are checked."""
     labels = set(emissions)
