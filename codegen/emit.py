@@ -19,6 +19,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
 ``MISRA_DEVIATIONS.md`` the MISRA C:2012 deviation record (:mod:`codegen.misra`);
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
+``report.html``         code-generation report (:mod:`codegen.codereport`), rendered from the manifest.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the
 extra build files of a Cortex-M target by :func:`codegen.targets.build_files`; this module adds the
@@ -529,6 +530,8 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
     files["MISRA_DEVIATIONS.md"] = misra.deviations_markdown(files, f"{prefix} ({precision}, {target})").encode()
     extra["misra"] = misra.summary(files)
     man = manifest(dd, precision, target, files, extra)
+    from .codereport import add_report  # report.html: from the manifest; its sha256 joins man["files"]
+    add_report(files, man, dd, precision, target)
     files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return Emission(discrete=dd, precision=precision, target=target, prefix=prefix, files=files)
 
@@ -554,11 +557,14 @@ def default_emissions(params=None, *, resynthesize: bool = False) -> dict[str, E
 
 
 def tree_files(emissions: dict[str, Emission]) -> dict[str, bytes]:
-    """{scheme/relpath: bytes} of several emissions (the layout of ``generated/``)."""
-    out = {}
+    """{scheme/relpath: bytes} of several emissions (the layout of ``generated/``), with the
+    ownership stamps the writer adds (:data:`codegen.fsutil.STAMP`: one per scheme, one on top)."""
+    from .fsutil import STAMP, stamp_bytes
+    out = {STAMP: stamp_bytes("generate")}
     for scheme, em in emissions.items():
         for rel, data in em.files.items():
             out[f"{scheme}/{rel}"] = data
+        out[f"{scheme}/{STAMP}"] = stamp_bytes("emit")
     return out
 
 

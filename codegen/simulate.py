@@ -68,6 +68,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from . import energy as E
+from .budget import check_budget
 from .cflags import STRICT
 from .current_loop import CurrentLoopDesign, CurrentLoopState, current_loop_step
 from .designs import design_for
@@ -481,9 +482,14 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
         ratio = int(round(r))
         if ratio < 1 or abs(r - ratio) > 1e-9 * r:
             raise ConfigError("upper.ts", ts_u, f"allowed an integer multiple of the lower ts {ts_l:g} s")
+    ts_min = ts_u if ts_u is not None else ts_l
+    if duration < ts_min * (1 - 1e-9):
+        raise ConfigError("--duration", duration, f"allowed >= one upper-loop sample ({ts_min:g} s)")
     open_circuit = bool(getattr(lower, "open_circuit", False))
     n_lower = max(1, int(round(duration / ts_l)))
     m_sub = substeps
+    check_budget(n_lower * m_sub, "--substeps" if m_sub > 1 else "--duration",
+                 m_sub if m_sub > 1 else duration, 1.0 / ts_l)
     h = ts_l / m_sub
     n = n_lower * m_sub
     t = np.arange(n + 1) * h
