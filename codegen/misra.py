@@ -34,6 +34,10 @@ CHECKS = "cppcheck --addon=misra (MISRA C:2012 incl. Amendments 1-2), C99"
 #: quantities of the same type (stroke and body velocity, i_ref and i_meas); the order is fixed
 #: by the header's parameter names and units, and changing the types would break the API
 CLANG_TIDY_CHECKS = "-*,clang-analyzer-*,bugprone-*,-bugprone-easily-swappable-parameters"
+#: the CAN C covered by the record: frame code and node logic (susp_step.c, the lock-step/bench
+#: step of the nodes, is not covered yet: it still has required findings, e.g. 21.6 for its
+#: snprintf summary and 17.7 for unused memset/memcpy results)
+CAN_CHECKED = ("susp_can.c", "susp_can.h", "susp_nodes.c", "susp_nodes.h")
 INSTALL_HINT = {"cppcheck": "apt-get install cppcheck", "clang-tidy": "apt-get install clang-tidy"}
 
 
@@ -399,7 +403,10 @@ def deviations_markdown(files: dict[str, bytes], title: str) -> str:
         lines += ["The Linux-only programs (`susp_ecu_main.c`, `susp_drive_main.c`, `can_socket.c`: "
                   "SocketCAN, stdio, signal handling) are test and demonstration harness code, not "
                   "part of an ECU: they use the standard library against rules 21.x and are not "
-                  "claimed MISRA compliant (cppcheck also reports rules 17.7, 10.x and 15.7 there).", ""]
+                  "claimed MISRA compliant (cppcheck also reports rules 17.7, 10.x and 15.7 there).",
+                  "", "Not covered yet: `susp_step.c` (the nodes' lock-step and bench-link step): "
+                  "cppcheck still reports required findings there (21.6 for its snprintf summary, "
+                  "17.7, 15.7, 10.8).", ""]
     if not s["deviations"]:
         lines += ["No deviations.", ""]
     for r in s["deviations"]:

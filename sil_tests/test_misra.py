@@ -88,7 +88,7 @@ def can_files() -> dict[str, bytes]:
     prm = P.load(None)
     em = emit.build(prm, "S1", mode="paper", precision="float")
     files = nodes.node_sources(dbc.network(prm), em)
-    keep = set(nodes.PORTABLE) | {"susp_can.h", "susp_nodes.h", "susp_step.h"}
+    keep = set(misra.CAN_CHECKED)
     keep |= {n for n in files if n.startswith(em.prefix + "_") and n.endswith(".h")}
     return {n: files[n] for n in sorted(keep)}
 

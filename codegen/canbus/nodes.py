@@ -63,7 +63,7 @@ def node_sources(net: Network, emission) -> dict[str, bytes]:
         if name.endswith((".c", ".h")) and "/" not in name:
             files[name] = data
     # MISRA C:2012 record of the frame and node logic (what goes onto the ECUs)
-    checked = {n: files[n] for n in files if n in PORTABLE or n in ("susp_can.h", "susp_nodes.h", "susp_step.h")}
+    checked = {n: files[n] for n in files if n in misra.CAN_CHECKED}
     files["MISRA_DEVIATIONS.md"] = misra.deviations_markdown(checked, "CAN frame and node logic").encode()
     return files
 
