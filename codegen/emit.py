@@ -17,6 +17,7 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``<prefix>_ctrl.h/.c``  two-layer composition at the current-loop rate: ``<prefix>_ctrl_*``;
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
+``MISRA_DEVIATIONS.md`` the MISRA C:2012 deviation record (:mod:`codegen.misra`);
 ``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
 ``report.html``         code-generation report (:mod:`codegen.codereport`), rendered from the manifest.
 
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, misra
 from .designs import DEFAULT_SCHEMES, design_for
 from .errors import ConfigError
 from .templating import environment
@@ -97,7 +98,7 @@ def real_bits(precision: str) -> dict:
 
 def _dot(terms: list[tuple[str, float]]) -> str:
     """'a * x + b * y' over the non-zero coefficients (structural zeros of the realization skipped)."""
-    parts = [f"{c} * {v}" for c, v, k in terms if k != 0.0]
+    parts = [f"({c} * {v})" for c, v, k in terms if k != 0.0]  # parenthesised: MISRA C 12.1
     return " + ".join(parts) if parts else "ZERO"
 
 
@@ -524,6 +525,10 @@ def emission(dd, precision: str = "float", target: str = "host") -> Emission:
         report = files.get(f"{target}_build.json")
         if report is not None:  # text/data/bss and worst-case stack, measured by the cross compiler
             extra["target_build"] = json.loads(report)
+    # MISRA C:2012 deviation record (static: from the emitted text; sil_tests/test_misra.py checks
+    # it against cppcheck's misra addon)
+    files["MISRA_DEVIATIONS.md"] = misra.deviations_markdown(files, f"{prefix} ({precision}, {target})").encode()
+    extra["misra"] = misra.summary(files)
     man = manifest(dd, precision, target, files, extra)
     from .codereport import add_report  # report.html: from the manifest; its sha256 joins man["files"]
     add_report(files, man, dd, precision, target)
