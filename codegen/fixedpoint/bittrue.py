@@ -63,7 +63,10 @@ class FixedUpper:
         nk = plan.nk
         idx = {f"x{j}": j for j in range(nk)}
         idx.update({"stroke": nk, "body_velocity": nk + 1})
-        comp = lambda r: (tuple((c, idx[s]) for c, s, _ in r.terms), r.shift)  # noqa: E731
+        comp = lambda r: (tuple((c, idx[s]) for c, s, _ in r.terms),  # noqa: E731
+                          tuple((c, idx[s]) for c, s, _ in r.fine_terms), r.fine_shift, r.shift,
+                          r.ef, r.delta, 2 * plan.acc if (r.wide and plan.word == 16) else plan.acc,
+                          32 if r.wide else plan.word)
         self._out = comp(plan.upper_output_row)
         self._rows = tuple(comp(r) for r in plan.upper_state_rows)
         self._fy = (plan.signals["stroke"].frac, plan.signals["body_velocity"].frac)
@@ -72,15 +75,29 @@ class FixedUpper:
 
     def reset(self) -> None:
         self.x = [0] * self.plan.nk
+        self.er = [0] * self.plan.nk      # error-feedback residues (0 where a row has none)
         self.status = 0
         self.faults = 0
 
-    def _acc(self, row, v) -> int:
-        terms, shift = row
+    @staticmethod
+    def _sum(terms, v, bits: int) -> int:
         acc = 0
         for c, j in terms:
-            acc = _fits(acc + c * v[j], self.plan.acc, "accumulator")
-        return _fits(_rsr(acc, shift), self.plan.acc, "rounded accumulator")
+            acc = _fits(acc + c * v[j], bits, "accumulator")
+        return acc
+
+    def _acc(self, row, v, i=None) -> tuple[int, int]:
+        """The row's accumulator before the final rounding (main group + rounded fine group +
+        error-feedback residue) and the rounded value: (acc, round_shift(acc))."""
+        terms, fine, fshift, shift, ef, _, bits, _ = row
+        acc = self._sum(terms, v, bits)
+        if fine:
+            f = self._sum(fine, v, bits)
+            _fits(f + (1 << (fshift - 1)), bits, "fine group rounding")
+            acc = _fits(acc + _rsr(f, fshift), bits, "accumulator")
+        if ef:
+            acc = _fits(acc + self.er[i], bits, "accumulator")
+        return acc, _fits(_rsr(acc, shift), bits, "rounded accumulator")
 
     def step_int(self, stroke: int, body_velocity: int) -> int:
         p = self.plan
@@ -93,18 +110,26 @@ class FixedUpper:
             return 0
         status = 0
         v = self.x + [stroke, body_velocity]
-        a = self._acc(self._out, v)
+        _, a = self._acc(self._out, v)
         if a > p.i_max_q or a < -p.i_max_q:
             a = _clamp(a, -p.i_max_q, p.i_max_q)
             status |= STATUS_SATURATED
-        xn = []
-        for row in self._rows:
-            s = self._acc(row, v)
-            if s > p.wmax or s < p.wmin:
-                s = _clamp(s, p.wmin, p.wmax)
+        xn, en = [], []
+        for i, row in enumerate(self._rows):
+            _, _, _, shift, ef, delta, bits, word = row
+            acc, s = self._acc(row, v, i)
+            e = _fits(acc - s * (1 << shift), 32, "residue") if ef else 0
+            if delta:
+                s = _fits(s + self.x[i], bits, "delta sum")
+            lo, hi = -(1 << (word - 1)), (1 << (word - 1)) - 1
+            if s > hi or s < lo:
+                s = _clamp(s, lo, hi)
                 status |= STATUS_OVERFLOW
+                e = 0
             xn.append(s)
+            en.append(e)
         self.x = xn
+        self.er = en
         self.status = status
         self.faults |= status
         return a

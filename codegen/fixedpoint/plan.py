@@ -48,6 +48,13 @@ from ..errors import ConfigError, VerificationError
 
 PRECISIONS = ("fixed16", "fixed32")
 TIGHTEN = ("none", "simulated")
+ARITHMETIC = ("auto", "plain")
+# per-block arithmetic, cheapest first: plain word arithmetic; input terms at their own finer
+# scaling ("split"); plus error feedback of the state rounding ("ef"); the block in 32-bit
+# coefficients and states with a 64-bit accumulator ("wide", fixed16 only)
+# ("delta": the row forms x + (A - I) x, the small A - I finely scaled, for poles near z = 1)
+ARITH_LEVELS = ("plain", "split", "split+ef", "delta+split+ef", "wide+split", "wide+split+ef")
+TARGET_REL = {"fixed16": 0.01, "fixed32": 1e-4}   # i_ref error bound target, fraction of i_max
 UPPER_INPUTS = ("stroke", "body_velocity")
 STATUS_RANGE = 2       # input beyond its plausibility range: safe output, state held (as float)
 STATUS_SATURATED = 4   # output limited (i_max, supply voltage) (as float)
@@ -164,6 +171,28 @@ class Row:
     terms: tuple
     acc_frac: int
     shift: int
+    # the input terms or the state terms (whichever allow the finer scaling) formed at their own
+    # scaling 2**-(acc_frac + fine_shift) in a second accumulator, round-shifted by fine_shift and
+    # added (their coefficients keep a full word of precision even when the other group's set a
+    # coarse row scaling)
+    fine_terms: tuple = ()
+    fine_shift: int = 0
+    # error feedback: the rounding residue of the last step (acc - x * 2**shift) is added to the
+    # accumulator before rounding (first-order error spectrum shaping, K = I): state rounding no
+    # longer accumulates through slow modes, it is differenced by (1 - z^-1)
+    ef: bool = False
+    # fixed16 only: this row in 32-bit coefficients and signals with a 64-bit accumulator (the
+    # fixed32 arithmetic), for a lightly damped block whose 16-bit pole error is too large
+    wide: bool = False
+    # delta operator: the row's own state is added after the rounding (x + round((A - I) x + ...)),
+    # so its coefficient is a_ii - 1, small and finely scaled for a pole near z = 1
+    delta: bool = False
+
+    @property
+    def all_terms(self) -> tuple:
+        """(coef_int, src, coef_real, acc_frac of the product) of both groups."""
+        return (tuple((c, s, v, self.acc_frac) for c, s, v in self.terms)
+                + tuple((c, s, v, self.acc_frac + self.fine_shift) for c, s, v in self.fine_terms))
 
 
 @dataclass(frozen=True)
@@ -196,8 +225,27 @@ class FixedPlan:
     cl_sigma_row: Row         # sigma increment = c_e e (+ c_aw du)
     sigma_max_q: int
     anti_windup: str
+    blocks: tuple = ()        # state indices of each block of the realization (coupled by A)
+    block_levels: tuple = ()  # arithmetic of each block: one of ARITH_LEVELS
     checks: dict = field(default_factory=dict)
     notes: tuple = ()
+
+    @property
+    def slots(self) -> dict:
+        """State index -> (array, index) in the upper instance: "xi" (word) or "xw" (int32, the
+        states of wide blocks in fixed16)."""
+        out, n = {}, {"xi": 0, "xw": 0}
+        for i, r in enumerate(self.upper_state_rows):
+            a = "xw" if r.wide else "xi"
+            out[i] = (a, n[a])
+            n[a] += 1
+        return out
+
+    @property
+    def er_slots(self) -> dict:
+        """State index -> index of its error-feedback residue (int32) in the upper instance."""
+        rows = [i for i, r in enumerate(self.upper_state_rows) if r.ef]
+        return {i: k for k, i in enumerate(rows)}
 
     @property
     def ratio(self) -> int:
@@ -214,10 +262,19 @@ class FixedPlan:
 
     def as_dict(self) -> dict:
         def row(r: Row) -> dict:
-            return {"dst": r.dst, "acc_frac_bits": r.acc_frac, "shift": r.shift,
-                    "terms": [{"src": s, "coef_int": c, "coef": v,
-                               "coef_quantized": c * 2.0 ** (self.signals[s].frac - r.acc_frac)}
-                              for c, s, v in r.terms]}
+            d = {"dst": r.dst, "acc_frac_bits": r.acc_frac, "shift": r.shift,
+                 "terms": [{"src": s, "coef_int": c, "coef": v,
+                            "coef_quantized": c * 2.0 ** (self.signals[s].frac - r.acc_frac)}
+                           for c, s, v in r.terms]}
+            if r.fine_terms:
+                F = r.acc_frac + r.fine_shift
+                d["fine_shift"] = r.fine_shift
+                d["fine_terms"] = [{"src": s, "coef_int": c, "coef": v,
+                                    "coef_quantized": c * 2.0 ** (self.signals[s].frac - F)}
+                                   for c, s, v in r.fine_terms]
+            if r.ef or r.wide or r.delta:
+                d.update({"error_feedback": r.ef, "wide": r.wide, "delta": r.delta})
+            return d
         return {"precision": self.precision, "word_bits": self.word, "accumulator_bits": self.acc,
                 "rounding": "round half up on every narrowing: (acc + 2^(s-1)) >> s",
                 "overflow": ("saturation, never wrap; accumulator overflow excluded for all integer "
@@ -232,6 +289,8 @@ class FixedPlan:
                 "limits_q": {"stroke": self.stroke_lim_q, "body_velocity": self.body_velocity_lim_q,
                              "i_meas": self.i_meas_lim_q, "i_max": self.i_max_q,
                              "u_max": self.u_max_q, "sigma_max": self.sigma_max_q},
+                "blocks": [{"states": [f"x{i}" for i in b], "arithmetic": L}
+                           for b, L in zip(self.blocks, self.block_levels)],
                 "checks": _stable(self.checks), "notes": list(self.notes)}
 
 
@@ -296,33 +355,83 @@ def _sig(name, unit, bits, bound, source, l1=None, sim=None, frac=None) -> Signa
                   simulated_peak=None if sim is None else float(sim))
 
 
+def _acc_limit(word: int, acc: int) -> int:
+    """Largest accumulator magnitude a row may reach: 2**31 - 1 (32-bit), 2**62 (64-bit, so that
+    the split product of the Cortex-M0 stays within [-2**62, 2**62])."""
+    return (1 << (acc - 1)) - 1 if acc == 32 else (1 << (acc - 2))
+
+
 def _row(dst: str, coefs: Sequence[float], srcs: Sequence[str], signals: dict, word: int,
-         acc: int, dst_frac: int) -> tuple[Row, int]:
+         acc: int, dst_frac: int, *, split: bool = False, ef: bool = False,
+         wide: bool = False, delta: bool = False) -> tuple[Row, int]:
     """Quantize one product sum; returns (row, frac of the destination actually reachable).
 
-    F is the largest with every |coef_int| <= 2**(word-1) - 1 and
-    sum |coef_int| * 2**(word-1) + 2**(shift-1) <= limit (2**31 - 1 for fixed16, 2**62 for fixed32).
-    If F < dst_frac the destination gets frac F (coarser) and shift 0.
+    ``word``/``acc``: coefficient and accumulator bits of the row. F is the largest with every
+    |coef_int| <= 2**(word-1) - 1 and the worst case over all integer values of the sources
+    sum |coef_int| * 2**(bits(src)-1) (+ the rounded fine group, + the error-feedback residue
+    2**(shift-1)) + 2**(shift-1) within the accumulator limit (2**31 - 1 for 32 bits, 2**62 for
+    64). If F < dst_frac the destination gets frac F (coarser) and shift 0.
+    ``split``: the terms of the upper inputs and those of the states are scaled apart; the group
+    whose coefficients allow the finer scaling is summed in a second accumulator and round-shifted
+    to the row's (see :class:`Row`); ``ef``: error feedback of the rounding residue.
     """
+    if delta:
+        coefs = [c - 1.0 if src == dst else c for c, src in zip(coefs, srcs)]
     cmax = (1 << (word - 1)) - 1
-    amax = (1 << (acc - 1)) - 1 if word == 16 else (1 << (acc - 2))
+    amax = _acc_limit(word, acc)
     fr = [signals[s].frac for s in srcs]
-    nz = [(c, f) for c, f in zip(coefs, fr) if c != 0.0]
+    half = [1 << (signals[s].bits - 1) for s in srcs]
+    nz = [k for k, c in enumerate(coefs) if c != 0.0]
     if not nz:
         raise VerificationError(f"row {dst}: all coefficients are zero")
-    F = min(f + math.floor(math.log2(cmax / abs(c))) for c, f in nz)
+    fine = [k for k in nz if split and srcs[k] in UPPER_INPUTS]
+    main = [k for k in nz if k not in fine]
+    if not main:
+        fine, main = [], nz
+    top = lambda ks: min(fr[k] + math.floor(math.log2(cmax / abs(coefs[k]))) for k in ks)  # noqa: E731
+    if fine and top(fine) < top(main):
+        # the group whose coefficients allow the finer scaling is the one formed apart
+        fine, main = main, fine
+    q = lambda k, F: int(round(coefs[k] * 2.0 ** (F - fr[k])))  # noqa: E731
+    F = top(main)
     while True:
-        ints = [int(round(c * 2.0 ** (F - f))) if c != 0.0 else 0 for c, f in zip(coefs, fr)]
+        ints = {k: q(k, F) for k in main}
         df = min(dst_frac, F)
         shift = F - df
-        bound = sum(abs(i) for i in ints) * (1 << (word - 1)) + ((1 << (shift - 1)) if shift else 0)
-        if all(abs(i) <= cmax for i in ints) and bound <= amax:
+        worst = sum(abs(ints[k]) * half[k] for k in main) + ((1 << (shift - 1)) if shift else 0)
+        if ef and shift:
+            worst += 1 << (shift - 1)
+        fine_ints, k_fine = {}, 0
+        if fine:
+            # the finest scaling of the input group whose own sum stays within the accumulator
+            Ff = max(top(fine), F)
+            while Ff > F:
+                fi = {k: q(k, Ff) for k in fine}
+                kk = Ff - F
+                fw = sum(abs(fi[k]) * half[k] for k in fine) + (1 << (kk - 1))
+                if all(abs(v) <= cmax for v in fi.values()) and fw <= amax:
+                    fine_ints, k_fine = fi, kk
+                    worst += (fw >> kk) + 1
+                    break
+                Ff -= 1
+            if not k_fine:      # no finer scaling possible: the inputs join the main group
+                fine_ints = {}
+                ints.update({k: q(k, F) for k in fine})
+                worst += sum(abs(ints[k]) * half[k] for k in fine)
+        if all(abs(v) <= cmax for v in ints.values()) and worst <= amax:
             break
         F -= 1
-    terms = tuple((i, s, float(c)) for i, s, c in zip(ints, srcs, coefs) if i != 0)
-    if not terms:
+    order = [k for k in range(len(coefs)) if k in ints and ints[k] != 0]
+    terms = tuple((ints[k], srcs[k], float(coefs[k])) for k in order)
+    fterms = tuple((fine_ints[k], srcs[k], float(coefs[k])) for k in range(len(coefs))
+                   if k in fine_ints and fine_ints[k] != 0)
+    if not terms and not fterms:
         raise VerificationError(f"row {dst}: every coefficient rounds to zero at word length {word}")
-    return Row(dst=dst, terms=terms, acc_frac=F, shift=shift), df
+    if delta and df != dst_frac:
+        raise VerificationError(f"row {dst}: the delta form cannot reach the state format")
+    return Row(dst=dst, terms=terms, acc_frac=F, shift=shift, fine_terms=fterms,
+               fine_shift=k_fine if fterms else 0, ef=bool(ef and shift), wide=wide,
+               delta=delta), df
 
 
 def _upper_matrices(dd) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -332,8 +441,185 @@ def _upper_matrices(dd) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
             np.asarray(dd.Dd, float) / phi)
 
 
+def state_blocks(A) -> list[list[int]]:
+    """The blocks of a realization: connected components of the coupling graph of A (states i and
+    j coupled when A[i, j] or A[j, i] is non-zero), each sorted, in order of their first state.
+    A row of one block reads only states of that block (and the inputs)."""
+    A = np.asarray(A)
+    n = A.shape[0]
+    seen: set = set()
+    out = []
+    for i in range(n):
+        if i in seen:
+            continue
+        comp, todo = set(), [i]
+        while todo:
+            k = todo.pop()
+            if k in comp:
+                continue
+            comp.add(k)
+            todo.extend(j for j in range(n) if (A[k, j] != 0 or A[j, k] != 0) and j not in comp)
+        seen |= comp
+        out.append(sorted(comp))
+    return out
+
+
+def _target_A(precision: str, i_max: float, target_rel: float | None) -> float:
+    return (TARGET_REL[precision] if target_rel is None else float(target_rel)) * i_max
+
+
+def _upper_rows(A, B, C, D, S: dict, word: int, acc: int, blocks, levels, precision: str):
+    """Quantize the upper controller with the arithmetic ``levels`` (one per block); updates the
+    state formats in ``S`` (wide states: 32 bits; coarsened states). Returns (state rows, output
+    row)."""
+    nk = A.shape[0]
+    lvl = {i: levels[b] for b, blk in enumerate(blocks) for i in blk}
+    if word == 32 and any("wide" in L for L in levels):
+        raise ConfigError("arithmetic", "wide", "wide blocks exist for fixed16 only")
+    for i in range(nk):
+        if "wide" in lvl[i]:
+            s = S[f"x{i}"]
+            S[f"x{i}"] = _sig(s.name, s.unit, 32, s.bound, s.source + " (int32: wide block)",
+                              s.l1_bound, s.simulated_peak)
+    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
+    # state rows first: a state whose coefficients cannot reach its format gets a coarser one,
+    # which changes the scaling of every row reading it, so iterate until nothing changes
+    for _ in range(nk + 1):
+        changed = False
+        state_rows = []
+        for i in range(nk):
+            L = lvl[i]
+            wide = "wide" in L
+            r, f = _row(f"x{i}", list(A[i]) + list(B[i]), srcs, S, 32 if wide else word,
+                        64 if wide else acc, S[f"x{i}"].frac, split="split" in L, ef="ef" in L,
+                        wide=wide, delta="delta" in L)
+            if f != S[f"x{i}"].frac:
+                s = S[f"x{i}"]
+                S[f"x{i}"] = Signal(s.name, s.unit, s.ctype, f, s.bound, s.source + " (coarsened)",
+                                    s.l1_bound, s.simulated_peak)
+                changed = True
+            state_rows.append(r)
+        if not changed:
+            break
+    out_wide = word == 16 and any(S[f"x{j}"].bits == 32 for j in range(nk) if C[0, j] != 0)
+    out_row, f_out = _row("i_ref", list(C[0]) + list(D[0]), srcs, S, 32 if out_wide else word,
+                          64 if out_wide else acc, S["i_ref"].frac,
+                          split=any("split" in L for L in levels), wide=out_wide)
+    if f_out != S["i_ref"].frac:
+        raise VerificationError(f"--precision {precision}: the upper output row cannot reach the "
+                                f"i_ref format {S['i_ref'].qformat} (coefficients too large for the "
+                                "word); use fixed32 or the modal realization")
+    return state_rows, out_row
+
+
+def _quantized(rows, out_row, S: dict, nk: int):
+    """(Aq, Bq, Cq, Dq) in SI that integer rows realize: coef_int * 2**(frac_src - F_group)."""
+    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
+    idx = {s: j for j, s in enumerate(srcs)}
+
+    def vec(r: Row) -> np.ndarray:
+        v = np.zeros(len(srcs))
+        for c, s, _, F in r.all_terms:
+            v[idx[s]] += c * 2.0 ** (S[s].frac - F)
+        return v
+    M = np.array([vec(r) for r in rows]).reshape(nk, len(srcs))
+    for i, r in enumerate(rows):
+        if r.delta:
+            M[i, i] += 1.0
+    o = vec(out_row)
+    return M[:, :nk], M[:, nk:], o[None, :nk], o[None, nk:]
+
+
+def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None) -> dict:
+    """l1 bounds (A) of the i_ref error of integer rows against the float controller.
+
+    Error system, state xi = x_q + w - x (real units; w the rounding residual of each state row,
+    |w_i| <= half an LSB of x_i): xi+ = Aq xi + (K - Aq) w + (Aq - A) x + (Bq - B) y + Bq d + g,
+    i_ref error = Cq (xi - w) + (Cq - C) x + (Dq - D) y + Dq d + g_o - w_o, with K = diag(error
+    feedback of row i), |d_j| <= half an LSB of input j, |g_i| <= half of 2**-F_i (rounding of a
+    fine input group), g_o, w_o the same for the output row. The bound is the l1 gain of that
+    system times those amplitudes (x from the reference x+ = A x + B y, |y_j| <= range j).
+    ``states``: only the errors of those states (a block: they read no other state) and no direct
+    terms; None: the whole system. Returns {"total", "direct"} (A).
+    """
+    nk = A.shape[0]
+    Aq, Bq, Cq, Dq = _quantized(rows, out_row, S, nk)
+    half = lambda s: 0.5 * S[s].resolution  # noqa: E731
+    R = np.array([ranges.stroke, ranges.body_velocity])
+    hy = np.array([half("stroke"), half("body_velocity")])
+    ho = half("i_ref") + (0.5 * 2.0 ** -out_row.acc_frac if out_row.fine_terms else 0.0)
+    direct = float(np.abs(Dq - D)[0] @ R + np.abs(Dq)[0] @ hy + ho)
+    ix = list(range(nk)) if states is None else list(states)
+    n = len(ix)
+    sub = np.ix_(ix, ix)
+    A_, Aq_ = A[sub], Aq[sub]
+    B_, Bq_ = B[ix], Bq[ix]
+    C_, Cq_ = C[:, ix], Cq[:, ix]
+    K = np.diag([1.0 if rows[i].ef else 0.0 for i in ix])
+    hx = np.array([half(f"x{i}") for i in ix])
+    gx = np.array([0.5 * 2.0 ** -rows[i].acc_frac if rows[i].fine_terms else 0.0 for i in ix])
+    Z = np.zeros
+    Aa = np.block([[A_, Z((n, n))], [Aq_ - A_, Aq_]])
+    Ba = np.block([[B_, Z((n, 2)), Z((n, n)), Z((n, n))], [Bq_ - B_, Bq_, K - Aq_, np.eye(n)]])
+    Ca = np.hstack([Cq_ - C_, Cq_])
+    Da = np.hstack([Z((1, 2)), Z((1, 2)), -Cq_, Z((1, n))])
+    if states is None:
+        Da[:, :2], Da[:, 2:4] = Dq - D, Dq
+    amp = np.concatenate([R, hy, hx, gx])
+    _, Go = l1_gains(Aa, Ba, Ca, Da)
+    total = float(Go[0] @ amp) + (ho if states is None else 0.0)
+    return {"total": total, "direct": direct}
+
+
+LEVEL_COST = {"plain": 0, "split": 1, "split+ef": 2, "delta+split+ef": 3, "wide+split": 10,
+              "wide+split+ef": 11}
+
+
+def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blocks, precision: str,
+                   target: float) -> tuple:
+    """The cheapest assignment of :data:`ARITH_LEVELS` to the blocks (cost :data:`LEVEL_COST`,
+    roughly instructions per state row on a Cortex-M0) whose error shares (l1 bound of each
+    block's errors, :func:`_error_parts`, the other blocks exact) plus the direct part sum to at
+    most ``target``; where none does, the assignment with the smallest sum. Blocks are
+    independent (a row of one block reads no state of another), so the sum is a rigorous bound
+    and each share is computed once per level. A block's levels are tried cheapest first, and no
+    further once its share is negligible (1 % of the target)."""
+    import itertools
+    allowed = [L for L in ARITH_LEVELS if word == 16 or "wide" not in L]
+    base = ["plain"] * len(blocks)
+
+    def part(levels, blk):
+        S2 = dict(S)
+        rows, out = _upper_rows(A, B, C, D, S2, word, acc, blocks, levels, precision)
+        try:
+            return _error_parts(A, B, C, D, rows, out, S2, ranges, blk)
+        except VerificationError:       # the quantized block is not Schur stable
+            return {"total": math.inf, "direct": math.inf}
+    direct = part(base, blocks[0])["direct"]
+    options = []
+    for b, blk in enumerate(blocks):
+        opts = []
+        for L in allowed:
+            lv = list(base)
+            lv[b] = L
+            c = part(lv, blk)["total"]
+            opts.append((L, c))
+            if c <= 0.01 * target:
+                break
+        options.append(opts)
+    combos = list(itertools.product(*options))
+    ok = [cb for cb in combos if direct + sum(c for _, c in cb) <= target]
+    if ok:
+        best = min(ok, key=lambda cb: (sum(LEVEL_COST[L] * len(blk) for (L, _), blk in zip(cb, blocks)),
+                                       sum(c for _, c in cb)))
+    else:
+        best = min(combos, key=lambda cb: sum(c for _, c in cb))
+    return tuple(L for L, _ in best)
+
+
 def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str = "none",
-               margin: float = 2.0, check: bool = True) -> FixedPlan:
+               margin: float = 2.0, check: bool = True, arithmetic: str = "auto",
+               target_rel: float | None = None) -> FixedPlan:
     """Choose every Q format and quantize every coefficient of the emitted design.
 
     Parameters
@@ -346,11 +632,21 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
         float closed loop on the bump and the class-C road)).
     margin : factor (>= 1) on the simulated peaks.
     check : run :func:`check_quantized` and refuse (VerificationError, exit 2) an unstable result.
+    arithmetic : "auto" (each block of the realization gets the cheapest arithmetic of
+        :data:`ARITH_LEVELS` whose error share meets the target) or "plain" (every block in plain
+        word arithmetic: the coarser, cheaper setting).
+    target_rel : target of the guaranteed i_ref error bound as a fraction of i_max (default
+        :data:`TARGET_REL` of the precision: 1 % for fixed16, 1e-4 for fixed32).
     """
     if precision not in PRECISIONS:
         raise ConfigError("--precision", precision, "allowed one of " + ", ".join(PRECISIONS))
     if tighten not in TIGHTEN:
         raise ConfigError("tighten", tighten, "allowed one of " + ", ".join(TIGHTEN))
+    if arithmetic not in ARITHMETIC:
+        raise ConfigError("arithmetic", arithmetic, "allowed one of " + ", ".join(ARITHMETIC))
+    if target_rel is not None and (isinstance(target_rel, bool) or not isinstance(target_rel, (int, float))
+                                   or not (math.isfinite(target_rel) and target_rel > 0)):
+        raise ConfigError("target_rel", target_rel, "allowed a positive, finite number")
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not (math.isfinite(margin) and margin >= 1):
         raise ConfigError("margin", margin, "allowed a finite number >= 1")
     ranges = ranges or Ranges.for_design(dd)
@@ -375,27 +671,13 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
     i_max = float(dd.current_loop.i_max)
     S["i_ref"] = _sig("i_ref", "A", word, i_max, "limit i_max")
     S["i_meas"] = _sig("i_meas", "A", word, ranges.current, "plausibility range")
-    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
-    # state rows first: a state whose coefficients cannot reach its format gets a coarser one,
-    # which changes the scaling of every row reading it, so iterate until nothing changes
-    for _ in range(nk + 1):
-        changed = False
-        state_rows = []
-        for i in range(nk):
-            r, f = _row(f"x{i}", list(A[i]) + list(B[i]), srcs, S, word, acc, S[f"x{i}"].frac)
-            if f != S[f"x{i}"].frac:
-                s = S[f"x{i}"]
-                S[f"x{i}"] = Signal(s.name, s.unit, s.ctype, f, s.bound, s.source + " (coarsened)",
-                                    s.l1_bound, s.simulated_peak)
-                changed = True
-            state_rows.append(r)
-        if not changed:
-            break
-    out_row, f_out = _row("i_ref", list(C[0]) + list(D[0]), srcs, S, word, acc, S["i_ref"].frac)
-    if f_out != S["i_ref"].frac:
-        raise VerificationError(f"--precision {precision}: the upper output row cannot reach the "
-                                f"i_ref format {S['i_ref'].qformat} (coefficients too large for the "
-                                "word); use fixed32 or the modal realization")
+    blocks = state_blocks(A)
+    if arithmetic == "plain":
+        levels = tuple("plain" for _ in blocks)
+    else:
+        levels = _choose_levels(A, B, C, D, S, ranges, word, acc, blocks, precision,
+                                _target_A(precision, i_max, target_rel))
+    state_rows, out_row = _upper_rows(A, B, C, D, S, word, acc, blocks, levels, precision)
     i_max_q = int(round(i_max * 2.0 ** S["i_ref"].frac))
     lim = lambda name: min(int(round(getattr(ranges, name) * 2.0 ** S[name].frac)), (1 << (word - 1)) - 1)  # noqa: E731
 
@@ -456,6 +738,7 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
                      ts_lower=ts, ranges=ranges, signals=S, stroke_lim_q=lim("stroke"),
                      body_velocity_lim_q=lim("body_velocity"), upper_output_row=out_row,
                      upper_state_rows=tuple(state_rows), i_max_q=i_max_q,
+                     blocks=tuple(tuple(b) for b in blocks), block_levels=tuple(levels),
                      i_meas_lim_q=min(int(round(ranges.current * 2.0 ** S["i_meas"].frac)), (1 << (word - 1)) - 1),
                      sigma_narrow_shift=narrow, cl_u_row=u_row, u_max_q=u_max_q,
                      e_meas_mul=e_meas_mul, e_ref_mul=e_ref_mul, e_shift=e_shift, du_shift=du_shift,
@@ -478,19 +761,8 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
 
 def quantized_upper(plan: FixedPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(Ad, Bd, Cd, Dd) the integer code realizes, in SI (state in real units, output in A):
-    coefficient_int * 2**(frac_src - F_row)."""
-    nk = plan.nk
-    srcs = [f"x{j}" for j in range(nk)] + list(UPPER_INPUTS)
-    idx = {s: j for j, s in enumerate(srcs)}
-
-    def vec(r: Row) -> np.ndarray:
-        v = np.zeros(len(srcs))
-        for c, s, _ in r.terms:
-            v[idx[s]] = c * 2.0 ** (plan.signals[s].frac - r.acc_frac)
-        return v
-    M = np.array([vec(r) for r in plan.upper_state_rows]).reshape(nk, len(srcs))
-    o = vec(plan.upper_output_row)
-    return M[:, :nk], M[:, nk:], o[None, :nk], o[None, nk:]
+    coefficient_int * 2**(frac_src - F) with F the scaling of the term's group."""
+    return _quantized(plan.upper_state_rows, plan.upper_output_row, plan.signals, plan.nk)
 
 
 def quantized_current_gains(plan: FixedPlan) -> tuple[float, float, float, float]:
@@ -505,26 +777,16 @@ def i_ref_error_bound(dd, plan: FixedPlan) -> float:
     """Guaranteed bound (A) on |i_ref(integer C) - i_ref(float controller)| for every input
     sequence within the plausibility ranges, fed as SI values and quantized to the input formats.
 
-    Error system (state e = x_q - x in real units): e+ = Aq e + (Aq - A) x + (Bq - B) y + Bq d + r,
-    out error = Cq e + (Cq - C) x + (Dq - D) y + Dq d + r_o, with |d_j| <= half an LSB of input j,
-    |r_i| <= half an LSB of state i (rounding of each state row) and |r_o| <= half an LSB of i_ref;
-    the bound is the l1 gain of that system times those amplitudes (the i_max clamp is
-    1-Lipschitz, so it holds after the clamp too). Assumes no state saturates (true for the l1
-    ranges). Covers the upper controller; the current loop is compared in closed loop.
+    The l1 gain of the quantization-error system of the realized structure (coefficient
+    quantization, input quantization, state rounding with or without error feedback, rounding of
+    the fine input groups and of i_ref; :func:`_error_parts`) times those errors' amplitudes; the
+    i_max clamp is 1-Lipschitz, so it holds after the clamp too. Assumes no state saturates
+    (true for the l1 ranges). Covers the upper controller; the current loop is compared in
+    closed loop.
     """
     A, B, C, D = _upper_matrices(dd)
-    Aq, Bq, Cq, Dq = quantized_upper(plan)
-    n = plan.nk
-    Z = np.zeros
-    Aa = np.block([[A, Z((n, n))], [Aq - A, Aq]])
-    Ba = np.block([[B, Z((n, 2)), Z((n, n)), Z((n, 1))], [Bq - B, Bq, np.eye(n), Z((n, 1))]])
-    Ca = np.hstack([Cq - C, Cq])
-    Da = np.hstack([Dq - D, Dq, Z((1, n)), np.ones((1, 1))])
-    half = lambda s: 0.5 * plan.signals[s].resolution  # noqa: E731
-    amp = np.array([plan.ranges.stroke, plan.ranges.body_velocity, half("stroke"), half("body_velocity")]
-                   + [half(f"x{i}") for i in range(n)] + [half("i_ref")])
-    _, Go = l1_gains(Aa, Ba, Ca, Da)
-    return float(Go[0] @ amp)
+    return _error_parts(A, B, C, D, plan.upper_state_rows, plan.upper_output_row, plan.signals,
+                        plan.ranges)["total"]
 
 
 def check_quantized(dd, plan: FixedPlan) -> dict:
