@@ -207,7 +207,8 @@ def test_refuses_a_word_length_that_destabilizes_the_loop():
     """Designs pushed to the edge of stability (output gain scaled to just inside the float
     stability boundary, found by bisection on an independently built closed loop, for a few
     scalings of Ad): where fixed16 rounding tips the loop over (checked independently), plan_fixed
-    must refuse with a one-line error; fixed32 moves the poles a thousand times less."""
+    must refuse with a one-line error; fixed32 moves the poles a thousand times less. Plain word
+    arithmetic throughout (the finer per-block arithmetic would move the poles less)."""
     A, B, C, D = fp._upper_matrices(dd())
 
     def rho(g, s):
@@ -222,19 +223,19 @@ def test_refuses_a_word_length_that_destabilizes_the_loop():
             lo, hi = (mid, hi) if rho(mid, s) < 1 else (lo, mid)
         g = lo * (1 - 1e-9)
         assert rho(g, s) < 1
-        q = fp.plan_fixed(_scaled_design(g, s), "fixed16", check=False)
+        q = fp.plan_fixed(_scaled_design(g, s), "fixed16", check=False, arithmetic="plain")
         if np.max(np.abs(np.linalg.eigvals(_independent_loop(*fp.quantized_upper(q))[0]))) >= 1:
             found = (g, s)
             break
     assert found is not None, "no edge design found where fixed16 quantization destabilizes the loop"
     with pytest.raises(VerificationError) as ei:
-        fp.plan_fixed(_scaled_design(*found), "fixed16")
+        fp.plan_fixed(_scaled_design(*found), "fixed16", arithmetic="plain")
     msg = str(ei.value)
     assert "\n" not in msg and "fixed16" in msg and "unstable" in msg and isinstance(ei.value, UserError)
     r_f = rho(*found)
     shift = {}
     for prec in fp.PRECISIONS:
-        q = fp.plan_fixed(_scaled_design(*found), prec, check=False)
+        q = fp.plan_fixed(_scaled_design(*found), prec, check=False, arithmetic="plain")
         shift[prec] = abs(np.max(np.abs(np.linalg.eigvals(_independent_loop(*fp.quantized_upper(q))[0]))) - r_f)
     assert shift["fixed32"] < 1e-3 * shift["fixed16"]
 

@@ -228,7 +228,10 @@ class FixedTwoLayer:
 
 
 DEVIATION_MARGIN = 3.0
-DEVIATION_FLOOR = 1e-3
+# floor of the reported (empirical) closed-loop deviation: peak metrics over a long road move by a
+# few 1e-3 at fixed16 from the current loop and the input quantization, whatever the upper
+# controller's arithmetic (60 s of class-C road: peak force 0.29 % with a 5 s measurement of 0.08 %)
+DEVIATION_FLOOR = 5e-3
 METRIC_KEYS = ("peak_body_acc", "rms_body_acc", "peak_stroke_ratio", "peak_tyre_load_ratio",
                "peak_force_ratio", "avg_power_regen_w")
 

@@ -22,6 +22,22 @@ def prefix_for(precision: str, scheme: str) -> str:
     return f"regen_{scheme.lower()}_{'fx16' if precision == 'fixed16' else 'fx32'}"
 
 
+def _row_kinds(plan: FixedPlan) -> dict:
+    """Which accumulators and instance arrays the upper step needs (declared only when used)."""
+    rows = tuple(plan.upper_state_rows)
+    o = plan.upper_output_row
+    ext = [r for r in rows if r.wide or r.ef or r.fine_terms or r.delta]
+    slot = plan.slots
+    names = lambda a: [f"x{i}" for i in range(plan.nk) if slot[i][0] == a]  # noqa: E731
+    return {"wide": any(r.wide for r in rows) or o.wide,
+            "wide_fine": any(r.wide and r.fine_terms for r in ext + [o]),
+            "narrow_fine": any(not r.wide and r.fine_terms for r in ext + [o]),
+            "narrow_x": any(not r.wide for r in ext),
+            "n_xi": len(names("xi")), "n_xw": len(names("xw")), "xi_names": names("xi"),
+            "xw_names": names("xw"), "n_er": len(plan.er_slots),
+            "er_names": [f"x{i}" for i in plan.er_slots]}
+
+
 def render_fixed(discrete_design, precision: str, target: str = "host", *, plan: FixedPlan | None = None,
                  deviation: bool = True, **plan_kw) -> dict[str, bytes]:
     """Render the fixed-point C files.
@@ -45,6 +61,7 @@ def render_fixed(discrete_design, precision: str, target: str = "host", *, plan:
            "scale": lambda f: f"2^{-f}", "signals": plan.signals,
            "STATUS": {"RANGE": STATUS_RANGE, "SATURATED": STATUS_SATURATED, "OVERFLOW": STATUS_OVERFLOW,
                       "NONFINITE": STATUS_NONFINITE},
+           "fx": _row_kinds(plan),
            "scheme": discrete_design.design.scheme, "params_sha256": discrete_design.design.params.digest()}
     files = {}
     for tpl, name in (("fixed.h.j2", f"{prefix}.h"), ("fixed.c.j2", f"{prefix}.c"),
