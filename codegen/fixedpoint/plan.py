@@ -530,7 +530,8 @@ def _quantized(rows, out_row, S: dict, nk: int):
     return M[:, :nk], M[:, nk:], o[None, :nk], o[None, nk:]
 
 
-def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None) -> dict:
+def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None,
+                 tol: float = 1e-6) -> dict:
     """l1 bounds (A) of the i_ref error of integer rows against the float controller.
 
     Error system, state xi = x_q + w - x (real units; w the rounding residual of each state row,
@@ -540,7 +541,9 @@ def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None
     fine input group), g_o, w_o the same for the output row. The bound is the l1 gain of that
     system times those amplitudes (x from the reference x+ = A x + B y, |y_j| <= range j).
     ``states``: only the errors of those states (a block: they read no other state) and no direct
-    terms; None: the whole system. Returns {"total", "direct"} (A).
+    terms; None: the whole system. ``tol``: relative accuracy of the l1 sums
+    (:func:`l1_gains`; their rigorous tail is included, so any tol gives an upper bound).
+    Returns {"total", "direct"} (A).
     """
     nk = A.shape[0]
     Aq, Bq, Cq, Dq = _quantized(rows, out_row, S, nk)
@@ -566,7 +569,7 @@ def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None
     if states is None:
         Da[:, :2], Da[:, 2:4] = Dq - D, Dq
     amp = np.concatenate([R, hy, hx, gx])
-    _, Go = l1_gains(Aa, Ba, Ca, Da)
+    _, Go = l1_gains(Aa, Ba, Ca, Da, tol=tol)
     total = float(Go[0] @ amp) + (ho if states is None else 0.0)
     return {"total": total, "direct": direct}
 
@@ -592,19 +595,23 @@ def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blo
         S2 = dict(S)
         rows, out = _upper_rows(A, B, C, D, S2, word, acc, blocks, levels, precision)
         try:
-            return _error_parts(A, B, C, D, rows, out, S2, ranges, blk)
+            return _error_parts(A, B, C, D, rows, out, S2, ranges, blk, tol=1e-6)
         except VerificationError:       # the quantized block is not Schur stable
             return {"total": math.inf, "direct": math.inf}
-    direct = part(base, blocks[0])["direct"]
     options = []
+    direct = None
     for b, blk in enumerate(blocks):
         opts = []
         for L in allowed:
+            if word == 16 and "wide" not in L and opts and opts[-1][1] > 50 * target:
+                continue    # narrow arithmetic is far off for this block: only wide can help
             lv = list(base)
             lv[b] = L
-            c = part(lv, blk)["total"]
-            opts.append((L, c))
-            if c <= 0.01 * target:
+            pr = part(lv, blk)
+            if direct is None:
+                direct = pr["direct"]
+            opts.append((L, pr["total"]))
+            if pr["total"] <= 0.01 * target:
                 break
         options.append(opts)
     combos = list(itertools.product(*options))
