@@ -28,6 +28,17 @@ Arithmetic policy (the same in C and in the model, operation by operation):
   back-calculation difference U_unsat - U has its own, coarser format (it reaches 1e4-1e5 V), and
   sigma is clamped to its analysed range (anti-windup of last resort).
 
+Per-block arithmetic (``arithmetic="auto"``): each block of the realization (states coupled by A)
+gets the cheapest of :data:`ARITH_LEVELS` whose share of the guaranteed i_ref error bound keeps
+the whole within ``target_rel`` x i_max (:data:`TARGET_REL`: 1 % fixed16, 1e-4 fixed32): "split"
+scales the input terms and the state terms of a row apart (the finer group in a second
+accumulator, rounded once to the row's scaling), "ef" feeds the rounding residue of a state back
+into its next accumulation (first-order error spectrum shaping: the rounding of a slow mode no
+longer accumulates as 1 / (1 - |z|)), "delta" forms x + round((A - I) x + B y) with the small
+A - I finely scaled (poles near z = 1), "wide" (fixed16 only) computes a lightly damped block with
+int32 coefficients and states in an int64 accumulator (the fixed32 arithmetic) where a 16-bit
+pole error is too large. ``arithmetic="plain"`` keeps every block in plain word arithmetic.
+
 Range analysis: the bound of each upper state is the l1 (peak-to-peak) gain of the realization
 from each input times that input's configured range: |x_i[k]| <= sum_j R_j sum_k |(A^k B)_ij| for
 every input sequence within the ranges -- a guarantee, because the step rejects inputs outside
@@ -225,6 +236,8 @@ class FixedPlan:
     cl_sigma_row: Row         # sigma increment = c_e e (+ c_aw du)
     sigma_max_q: int
     anti_windup: str
+    target_rel: float = 0.01  # target of the i_ref error bound, fraction of i_max
+    arithmetic: str = "auto"  # "auto" (per-block levels chosen against the target) or "plain"
     blocks: tuple = ()        # state indices of each block of the realization (coupled by A)
     block_levels: tuple = ()  # arithmetic of each block: one of ARITH_LEVELS
     checks: dict = field(default_factory=dict)
@@ -746,6 +759,8 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
                      body_velocity_lim_q=lim("body_velocity"), upper_output_row=out_row,
                      upper_state_rows=tuple(state_rows), i_max_q=i_max_q,
                      blocks=tuple(tuple(b) for b in blocks), block_levels=tuple(levels),
+                     target_rel=TARGET_REL[precision] if target_rel is None else float(target_rel),
+                     arithmetic=arithmetic,
                      i_meas_lim_q=min(int(round(ranges.current * 2.0 ** S["i_meas"].frac)), (1 << (word - 1)) - 1),
                      sigma_narrow_shift=narrow, cl_u_row=u_row, u_max_q=u_max_q,
                      e_meas_mul=e_meas_mul, e_ref_mul=e_ref_mul, e_shift=e_shift, du_shift=du_shift,
@@ -837,10 +852,20 @@ def check_quantized(dd, plan: FixedPlan) -> dict:
         # a guarantee looser than the current limit says nothing: flag the word length
         i_max = dd.current_loop.i_max
         out["i_ref_error_bound_meaningful"] = bool(out["i_ref_error_bound_A"] < i_max)
+        target = plan.target_rel * i_max
+        out["i_ref_error_bound_target_A"] = target
+        out["i_ref_error_bound_met"] = bool(out["i_ref_error_bound_A"] <= target)
+        out["arithmetic"] = {f"x{b[0]}..x{b[-1]}" if len(b) > 1 else f"x{b[0]}": L
+                             for b, L in zip(plan.blocks, plan.block_levels)}
         if not out["i_ref_error_bound_meaningful"]:
             out["warning"] = (f"the guaranteed i_ref error ({out['i_ref_error_bound_A']:.3g} A) exceeds "
                               f"i_max ({i_max:.3g} A): coefficients or states are too coarse at "
                               f"{plan.precision} for this realization; prefer fixed32")
+        elif not out["i_ref_error_bound_met"]:
+            out["warning"] = (f"the guaranteed i_ref error ({out['i_ref_error_bound_A']:.3g} A) exceeds "
+                              f"the {plan.precision} target {plan.target_rel:g} x i_max ({target:.3g} A) "
+                              + ("with plain word arithmetic (arithmetic=plain)" if plan.arithmetic == "plain"
+                                 else "with the finest arithmetic available for this realization"))
     return out
 
 
