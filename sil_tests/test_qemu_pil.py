@@ -115,3 +115,22 @@ def test_instruction_count_is_exact(target):
                                 defines=(f"N_ITER={n}u",))
         counts[n] = build.count_instructions(target, img.elf, timeout=60)
     assert counts[2000] - counts[1000] == 2000
+
+
+@pytest.mark.parametrize("scheme", ["S2", "S3"])
+def test_m0_fixed16_of_the_other_schemes_equals_the_model(scheme):
+    """fixed16 S2 (a wide int32/int64 block with the M0's split product, error feedback, split
+    input scaling) and S3 on the Cortex-M0 print exactly what the bit-true model computes over that
+    scheme's PIL sequence (bump, class-C road, extreme section)."""
+    fc.require_tools("arm-none-eabi-gcc", "qemu-system-arm")
+    p = fc.plan("fixed16", "none", scheme)
+    prefix = fp.prefix_for("fixed16", scheme)
+    ins = fc.pil.fixed_inputs(p, fc.sequence(scheme))
+    f = dict(fc.files("fixed16", "none", scheme))
+    f.update({"pil.c": fc.pil.pil_program(), "pil_config.h": fc.pil.pil_config_fixed(prefix, p.word),
+              "pil_data.h": fc.pil.pil_data_h(ins, "int16_t", bits=16)})
+    img = build.cross_build("cortex-m0", f, [f"{prefix}.c", "pil.c"], fc.workdir(f"pil-m0-fx16-{scheme}"))
+    rc, out = build.run_qemu("cortex-m0", img.elf, timeout=120)
+    assert rc == 0, f"cortex-m0 exited with {rc}"
+    assert out.count("\n") >= 2000
+    assert out == fc.pil.model_output(p, ins)
