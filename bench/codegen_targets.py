@@ -64,7 +64,7 @@ def sources(kind: str, dd, seq, target: str):
     f = dict(fp.render_fixed(dd, kind, plan=plan, deviation=False))
     f.update({"pil.c": pil.pil_program(), "pil_config.h": pil.pil_config_fixed(prefix, plan.word),
               "pil_data.h": pil.pil_data_h(ins, f"int{plan.word}_t", bits=plan.word)})
-    macs = len(plan.upper_output_row.terms) + sum(len(r.terms) for r in plan.upper_state_rows)
+    macs = len(plan.upper_output_row.all_terms) + sum(len(r.all_terms) for r in plan.upper_state_rows)
     return f, [f"{prefix}.c", "pil.c"], [f"{prefix}.c"], prefix, macs
 
 

@@ -64,7 +64,8 @@ ARITHMETIC = ("auto", "plain")
 # scaling ("split"); plus error feedback of the state rounding ("ef"); the block in 32-bit
 # coefficients and states with a 64-bit accumulator ("wide", fixed16 only)
 # ("delta": the row forms x + (A - I) x, the small A - I finely scaled, for poles near z = 1)
-ARITH_LEVELS = ("plain", "split", "split+ef", "delta+split+ef", "wide+split", "wide+split+ef")
+ARITH_LEVELS = ("plain", "split", "ef", "delta+ef", "split+ef", "delta+split+ef", "wide+split",
+                "wide+split+ef")
 TARGET_REL = {"fixed16": 0.01, "fixed32": 1e-4}   # i_ref error bound target, fraction of i_max
 UPPER_INPUTS = ("stroke", "body_velocity")
 STATUS_RANGE = 2       # input beyond its plausibility range: safe output, state held (as float)
@@ -587,8 +588,10 @@ def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None
     return {"total": total, "direct": direct}
 
 
-LEVEL_COST = {"plain": 0, "split": 1, "split+ef": 2, "delta+split+ef": 3, "wide+split": 10,
-              "wide+split+ef": 11}
+# rough extra Cortex-M0 instructions per state row: a finer group ~6 (second accumulator, rounding
+# shift, add), error feedback ~8 (load, add, residue, store), delta ~2, wide ~60 (split products)
+LEVEL_COST = {"plain": 0, "split": 6, "ef": 8, "delta+ef": 10, "split+ef": 14, "delta+split+ef": 16,
+              "wide+split": 66, "wide+split+ef": 74}
 
 
 def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blocks, precision: str,
