@@ -64,7 +64,7 @@ ARITHMETIC = ("auto", "plain")
 # scaling ("split"); plus error feedback of the state rounding ("ef"); the block in 32-bit
 # coefficients and states with a 64-bit accumulator ("wide", fixed16 only)
 # ("delta": the row forms x + (A - I) x, the small A - I finely scaled, for poles near z = 1)
-ARITH_LEVELS = ("plain", "split", "ef", "delta+ef", "split+ef", "delta+split+ef", "wide+split",
+ARITH_LEVELS = ("plain", "split", "ef", "split+ef", "delta+ef", "delta+split+ef", "wide+split",
                 "wide+split+ef")
 TARGET_REL = {"fixed16": 0.01, "fixed32": 1e-4}   # i_ref error bound target, fraction of i_max
 UPPER_INPUTS = ("stroke", "body_velocity")
@@ -588,10 +588,11 @@ def _error_parts(A, B, C, D, rows, out_row, S: dict, ranges: Ranges, states=None
     return {"total": total, "direct": direct}
 
 
-# rough extra Cortex-M0 instructions per state row: a finer group ~6 (second accumulator, rounding
-# shift, add), error feedback ~8 (load, add, residue, store), delta ~2, wide ~60 (split products)
-LEVEL_COST = {"plain": 0, "split": 6, "ef": 8, "delta+ef": 10, "split+ef": 14, "delta+split+ef": 16,
-              "wide+split": 66, "wide+split+ef": 74}
+# extra Cortex-M0 instructions per state row, measured on S1's upper step (bench/codegen_targets.py:
+# ef +4, split+ef +5, delta+ef +23 -- gcc expands the larger, finely scaled delta coefficients into
+# long shift-and-add chains; wide: the split 32 x 32 products, ~35 per term)
+LEVEL_COST = {"plain": 0, "split": 3, "ef": 4, "split+ef": 5, "delta+ef": 23, "delta+split+ef": 25,
+              "wide+split": 120, "wide+split+ef": 125}
 
 
 def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blocks, precision: str,
@@ -599,7 +600,8 @@ def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blo
     """The cheapest assignment of :data:`ARITH_LEVELS` to the blocks (cost :data:`LEVEL_COST`,
     roughly instructions per state row on a Cortex-M0) whose error shares (l1 bound of each
     block's errors, :func:`_error_parts`, the other blocks exact) plus the direct part sum to at
-    most ``target``; where none does, the assignment with the smallest sum. Blocks are
+    most ``target``, or (for up to two assignments whose sum is within 1.25 x target) whose joint
+    bound does; where none does, the assignment with the smallest sum. Blocks are
     independent (a row of one block reads no state of another), so the sum is a rigorous bound
     and each share is computed once per level. A block's levels are tried cheapest first, and no
     further once its share is negligible (1 % of the target)."""
@@ -630,14 +632,24 @@ def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blo
             if pr["total"] <= 0.01 * target:
                 break
         options.append(opts)
-    combos = list(itertools.product(*options))
-    ok = [cb for cb in combos if direct + sum(c for _, c in cb) <= target]
-    if ok:
-        best = min(ok, key=lambda cb: (sum(LEVEL_COST[L] * len(blk) for (L, _), blk in zip(cb, blocks)),
-                                       sum(c for _, c in cb)))
-    else:
-        best = min(combos, key=lambda cb: sum(c for _, c in cb))
-    return tuple(L for L, _ in best)
+    combos = sorted(itertools.product(*options),
+                    key=lambda cb: (sum(LEVEL_COST[L] * len(blk) for (L, _), blk in zip(cb, blocks)),
+                                    sum(c for _, c in cb)))
+    joint_left = 2
+    for cb in combos:           # cheapest first
+        est = direct + sum(c for _, c in cb)
+        if est <= target:
+            return tuple(L for L, _ in cb)
+        if est <= 1.25 * target and joint_left:
+            # the sum of the shares ignores that the blocks' errors share inputs; the joint
+            # bound of the whole realization (what is reported) may still meet the target
+            joint_left -= 1
+            lv = tuple(L for L, _ in cb)
+            S2 = dict(S)
+            rows, out = _upper_rows(A, B, C, D, S2, word, acc, blocks, lv, precision)
+            if _error_parts(A, B, C, D, rows, out, S2, ranges)["total"] <= target:
+                return lv
+    return tuple(L for L, _ in min(combos, key=lambda cb: sum(c for _, c in cb)))
 
 
 def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str = "none",
