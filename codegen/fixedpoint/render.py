@@ -35,7 +35,9 @@ def _row_kinds(plan: FixedPlan) -> dict:
             "narrow_x": any(not r.wide for r in ext),
             "n_xi": len(names("xi")), "n_xw": len(names("xw")), "xi_names": names("xi"),
             "xw_names": names("xw"), "n_er": len(plan.er_slots),
-            "er_names": [f"x{i}" for i in plan.er_slots]}
+            "er_names": [f"x{i}" for i in plan.er_slots],
+            "levels": "; ".join(",".join(f"x{i}" for i in b) + " " + L
+                                for b, L in zip(plan.blocks, plan.block_levels))}
 
 
 def render_fixed(discrete_design, precision: str, target: str = "host", *, plan: FixedPlan | None = None,
