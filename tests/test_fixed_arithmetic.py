@@ -21,7 +21,7 @@ from codegen import fixedpoint as fp
 from codegen import params as P
 
 TARGETS = {"fixed16": 0.01, "fixed32": 1e-4}    # issue 13 acceptance, fraction of i_max
-# bound / measured on the worst-case sequences stays below this (1.6 - 3.9 measured): the bound
+# bound / measured on the worst-case sequences stays below this (1.3 - 3.9 measured): the bound
 # adds the rounding errors at their worst, every sample, with their signs aligned; the simulation
 # meets them with whatever signs the arithmetic gives
 LOOSENESS = 5.0
