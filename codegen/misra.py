@@ -233,6 +233,8 @@ class Deviation:
     construct : regular expression matched against the flagged source line (stripped); every line
         of a matching file that matches it is one finding.
     rationale : why the construct is kept (our words, not the rule's).
+    only_if_unused : the construct is a ``#define``; it is a finding only in an emission where no
+        other line of any file uses the macro (rule 2.5 is about unused macros).
     """
 
     ident: str
@@ -240,6 +242,7 @@ class Deviation:
     files: str
     construct: str
     rationale: str
+    only_if_unused: bool = False
 
 
 FIXED_C = r"^regen_s\d+_fx(16|32)\.c$"
@@ -286,6 +289,11 @@ DEVIATIONS: tuple[Deviation, ...] = (
         "The Q-format exponents and the supply limit are part of the header's interface: the "
         "integrator's code scales sensor values with them (the generated SI conversions use the "
         "same numbers as literals)."),
+    Deviation(
+        "fx-nstates-macro", "2.5", FIXED_H, r"^#define REGEN_S\d+_FX(16|32)_UPPER_NSTATES ",
+        "The number of upper-controller states is part of the header's interface. Where some "
+        "states live in wide (int32) blocks they are stored in separate arrays, so the step "
+        "itself does not use the macro.", only_if_unused=True),
     # ---- Cortex-M startup and semihosting (test harness shipped with a target emission) ----
     Deviation(
         "linker-symbols", "8.11", r"^startup\.c$", r"^extern uint32_t regen_",
@@ -335,13 +343,26 @@ def deviation_record(files: dict[str, bytes]) -> list[dict]:
             if "/" in name or not name.endswith((".c", ".h")) or not re.search(d.files, name):
                 continue
             n = sum(1 for ln in files[name].decode(errors="replace").splitlines()
-                    if re.search(d.construct, ln.strip()))
+                    if re.search(d.construct, ln.strip())
+                    and not (d.only_if_unused and _macro_used(ln.split()[1], files)))
             if n:
                 counts[name] = n
         if counts:
             rec.append({"id": d.ident, "rule": d.rule, "category": CATEGORY[d.rule],
                         "rationale": d.rationale, "files": counts})
     return rec
+
+
+def _macro_used(macro: str, files: dict[str, bytes]) -> bool:
+    """Whether a line other than the macro's own ``#define`` names it in any C file."""
+    pat = re.compile(rf"\b{re.escape(macro)}\b")
+    for name, data in files.items():
+        if "/" in name or not name.endswith((".c", ".h")):
+            continue
+        for ln in data.decode(errors="replace").splitlines():
+            if pat.search(ln) and not ln.strip().startswith(f"#define {macro}"):
+                return True
+    return False
 
 
 def match_deviation(f: Finding) -> Deviation | None:
