@@ -21,7 +21,8 @@ from . import params as P
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 CROSS_FIELD_RULES = ("sampling.rate_lower >= sampling.rate_upper and an integer multiple of it; "
                      "sampling.prewarp_hz below sampling.rate_upper / 2; "
-                     "motor.max_torque >= motor.rated_torque")
+                     "motor.max_torque >= motor.rated_torque; "
+                     "every vertex of a robust.<name> interval a valid value of <name>")
 # optional fields whose effective value Params derives (shown beside "unset" in the TOML)
 _DERIVED = {"limits.tyre_static_load": ("tyre_static_load", "N"), "design.rho": ("rho", "m^2/s")}
 
@@ -46,6 +47,8 @@ def _range_text(meta: dict) -> str:
         return f"integer in [{meta['lo']}, {meta['hi']}]"
     if kind == "choice":
         return "one of " + ", ".join(meta["choices"])
+    if kind == "box":
+        return f"relative half-width in [0, 1) or absolute [lo, hi] in the unit of {meta['section']}.<name>"
     return "true or false"
 
 
@@ -113,6 +116,10 @@ def _field_schema(meta: dict, default: Any) -> dict:
         s.update(type="integer", minimum=meta["lo"], maximum=meta["hi"])
     elif kind == "choice":
         s.update(type="string", enum=list(meta["choices"]))
+    elif kind == "box":
+        s["oneOf"] = [{"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+                      {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+                      {"type": "null"}]
     else:
         s["type"] = "boolean"
     if meta.get("unit") and meta["unit"] != "-":

@@ -50,6 +50,12 @@ def _bool(doc: str = "") -> Any:
     return {"kind": "bool", "doc": doc}
 
 
+def _box(section: str, doc: str = "") -> Any:
+    """Field metadata for an uncertainty interval of parameter ``<section>.<name>``: a relative
+    half-width r in [0, 1) (nominal x (1 -/+ r)), an absolute [lo, hi], or None (not uncertain)."""
+    return {"kind": "box", "section": section, "doc": doc}
+
+
 @dataclass(frozen=True)
 class Vehicle:
     """Quarter car of Table 1 (masses kg, stiffness N/m, damping N s/m)."""
@@ -173,6 +179,47 @@ class Sensors:
 
 
 @dataclass(frozen=True)
+class Robust:
+    """Parameter box of `gen-controller robust` and of `--robust` designs: each entry is a relative
+    half-width (0.1 = +/-10 % about the configured value) or an absolute [lo, hi] in the
+    parameter's unit; unset = not uncertain. Any field of [vehicle] or [motor] may be listed."""
+
+    ms: tuple[float, float] | float | None = field(default=(320.0, 450.0), metadata=_box(
+        "vehicle", "sprung mass: empty car to +130 kg of passengers and luggage per corner"))
+    mu: tuple[float, float] | float | None = field(default=None, metadata=_box("vehicle"))
+    ku: tuple[float, float] | float | None = field(default=0.15, metadata=_box("vehicle", "tyre stiffness"))
+    ks: tuple[float, float] | float | None = field(default=0.10, metadata=_box("vehicle", "spring"))
+    cs: tuple[float, float] | float | None = field(default=0.20, metadata=_box("vehicle", "damper"))
+    supply_voltage: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    rated_power: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    rated_speed_rpm: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    rated_torque: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    max_torque: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    rated_current: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    resistance: tuple[float, float] | float | None = field(default=0.20, metadata=_box(
+        "motor", "winding resistance (temperature)"))
+    inductance: tuple[float, float] | float | None = field(default=None, metadata=_box("motor"))
+    phi: tuple[float, float] | float | None = field(default=0.05, metadata=_box(
+        "motor", "screw-motor constant (magnet temperature, screw lead tolerance)"))
+
+    def intervals(self, params: "Params") -> dict[str, tuple[str, float, float]]:
+        """{name: (section, lo, hi)} of the listed parameters, absolute, in the parameter's unit."""
+        out = {}
+        for f in fields(self):
+            spec = getattr(self, f.name)
+            if spec is None:
+                continue
+            section = f.metadata["section"]
+            nominal = getattr(getattr(params, section), f.name)
+            if isinstance(spec, tuple):
+                lo, hi = spec
+            else:
+                lo, hi = nominal * (1.0 - spec), nominal * (1.0 + spec)
+            out[f.name] = (section, float(lo), float(hi))
+        return out
+
+
+@dataclass(frozen=True)
 class Params:
     """Everything a design depends on. Immutable; build variants with :func:`dataclasses.replace`."""
 
@@ -185,6 +232,7 @@ class Params:
     sampling: Sampling = field(default_factory=Sampling)
     road: Road = field(default_factory=Road)
     sensors: Sensors = field(default_factory=Sensors)
+    robust: Robust = field(default_factory=Robust)
 
     # ---- derived quantities (SI) -------------------------------------------------------------
     @property
@@ -248,6 +296,8 @@ def _check_value(path: str, value: Any, meta: dict) -> Any:
         return value
     if kind == "optnum" and value is None:
         return None
+    if kind == "box":
+        return _check_box(path, value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(path, value, "must be a number; " + _fmt_range(meta))
     v = float(value)
@@ -256,6 +306,37 @@ def _check_value(path: str, value: Any, meta: dict) -> Any:
     if not ok:
         raise ConfigError(path, value, _fmt_range(meta))
     return v
+
+
+def _check_box(path: str, value: Any) -> Any:
+    allowed = "allowed a relative half-width in [0, 1) or an absolute [lo, hi] with lo <= hi"
+    if value is None:
+        return None
+    num = lambda v: not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2 or not all(num(v) for v in value):
+            raise ConfigError(path, value, allowed)
+        lo, hi = float(value[0]), float(value[1])
+        if lo > hi:
+            raise ConfigError(path, list(value), f"lower bound {lo:g} > upper bound {hi:g}; {allowed}")
+        return (lo, hi)
+    if not num(value) or not 0.0 <= value < 1.0:
+        raise ConfigError(path, value, allowed)
+    return float(value)
+
+
+def _check_robust_vertices(params: "Params") -> None:
+    """Every vertex of the box must be a valid value of its parameter (e.g. no negative mass)."""
+    box = params.robust.intervals(params)
+    for name, (section, lo, hi) in box.items():
+        meta = dict(next(f for f in fields(getattr(params, section)) if f.name == name).metadata)
+        for v in (lo, hi):
+            try:
+                _check_value(f"{section}.{name}", v, meta)
+            except ConfigError as exc:
+                spec = getattr(params.robust, name)
+                raise ConfigError(f"robust.{name}", list(spec) if isinstance(spec, tuple) else spec,
+                                  f"vertex {section}.{name} = {v:g} is not physical ({exc.allowed})") from None
 
 
 def _build(cls: type, data: dict, prefix: str) -> Any:
@@ -304,6 +385,7 @@ def validate(params: Params) -> Params:
     if params.motor.max_torque < params.motor.rated_torque:
         raise ConfigError("motor.max_torque", params.motor.max_torque,
                           f"allowed >= motor.rated_torque ({params.motor.rated_torque:g} N m)")
+    _check_robust_vertices(params)
     return params
 
 

@@ -70,7 +70,7 @@ def test_show_loads_back_to_the_same_params(config):
         if value is None:
             assert name not in table and f"# {name} = <unset>" in r.stdout
         else:
-            assert table[name] == value, path
+            assert table[name] == (list(value) if isinstance(value, tuple) else value), path  # TOML arrays: lists
         unit = f.metadata.get("unit")
         if unit and unit != "-" and value is not None:
             line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"{name} = "))

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 381; sampled closed loop max |z| = 0.999968
  * Precision : float (target host)
- * Inputs    : sha256 b52bb65b44e4893c040cec7a4dcab043ceb8ee01aecfd612b53def6933cfb194
+ * Inputs    : sha256 8ecdeebbecabc0e6ef4e2e5f8bd8ef5309a516668596a0948b75ac72e947ebd8
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
