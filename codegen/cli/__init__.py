@@ -23,6 +23,8 @@ COMMANDS = {
     "check": "check",
     "can-demo": "can_demo",
     "config": "config",
+    "robust": "robust",
+    "campaign": "campaign",
 }
 
 

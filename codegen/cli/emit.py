@@ -36,6 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                  "(default: %(default)s)", default="modal")
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for the largest guaranteed road energy")
+    p.add_argument("--robust", action="store_true",
+                   help="design against the vertices of the [robust] parameter box (multi-model LMIs)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_config_argument(p)
     add_json_argument(p)
@@ -63,6 +65,13 @@ def run(args: argparse.Namespace) -> int:
         if args.scheme is not None and args.scheme != design.scheme:
             raise ConfigError("--scheme", args.scheme, f"the --design file is for {design.scheme}")
     scheme = args.scheme or (design.scheme if design is not None else None)
+    if args.robust:
+        if design is not None or args.design_envelope:
+            raise ConfigError("--robust", True, "not allowed with --design or --design-envelope")
+        if scheme is not None:
+            from ..synthesis.multimodel import synthesize_robust
+            with run.phase("synthesis", f"{scheme}: multi-model LMIs over the [robust] vertices"):
+                design = synthesize_robust(prm, scheme, args.mode)
     if scheme is None:
         raise ConfigError("--scheme", None, "required (S1, S2 or S3) unless --design FILE gives it")
     with run.phase("build", f"{scheme}: design, discretization, verification and rendering"):

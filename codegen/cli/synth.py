@@ -15,6 +15,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_choice(p, "--solver", SOLVERS, SOLVER_HELP)
     p.add_argument("--design-envelope", action="store_true",
                    help="rigorous mode: design for envelope_margin x the largest guaranteed rho")
+    p.add_argument("--robust", action="store_true",
+                   help="design against the vertices of the [robust] parameter box (multi-model LMIs, "
+                        "common-Lyapunov certificate over the box)")
     add_config_argument(p)
     add_json_argument(p)
     p.add_argument("--save", metavar="FILE", help="write the verified design as a design file (JSON, "
@@ -76,7 +79,13 @@ def run(args: argparse.Namespace) -> int:
         check_writable_dir(Path(args.save).resolve().parent, "--save")
     try:
         with run.phase("synthesis", f"{args.scheme} {args.mode or prm.design.mode}: LMIs and verification"):
-            d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
+            if args.robust:
+                if args.design_envelope:
+                    raise ConfigError("--robust", True, "not allowed with --design-envelope")
+                from ..synthesis.multimodel import synthesize_robust
+                d = synthesize_robust(prm, args.scheme, args.mode)
+            else:
+                d = synthesize(prm, args.scheme, args.mode, design_envelope=args.design_envelope)
     except InfeasibleDesign as err:
         if args.json and isinstance(err.result, dict):
             run.finish(err.result)  # what the solver found, then the one-line error
