@@ -244,6 +244,25 @@ def test_can_demo_json(tmp_path):
     assert {"build", "bus", "reference"} <= set(obj["timings_s"])
 
 
+def test_robust_json(tmp_path):
+    cfg = tmp_path / "box.toml"
+    cfg.write_text("[robust]\nku = 0.0\nks = 0.0\ncs = 0.0\nresistance = 0.0\n")  # ms, phi: 4 vertices
+    obj = run_json("robust", "--scheme", "S1", "--config", str(cfg), "--road-duration", "0.2")
+    assert obj["box"] == {"ms": [320.0, 450.0], "phi": [85.5, 94.5]}
+    assert len(obj["vertices"]) == 4 and obj["written"] == []
+    for w in obj["worst"]:
+        assert w["worst"] == max(v[w["metric"]] for v in obj["vertices"])
+
+
+def test_campaign_json(tmp_path):
+    out = tmp_path / "out"
+    obj = run_json("campaign", "--cases", "3", "--scheduler", "synchronous", "--out", str(out))
+    assert obj["cases"] == 3 and obj["passed"] + obj["failed"] == 3
+    assert obj["results"] == str(out / "results.parquet")
+    assert_written(obj, out)
+    assert all(w["reproduce"].startswith("gen-controller campaign") for w in obj["worst"])
+
+
 def test_every_subcommand_has_json():
     """No subcommand without --json (a new one must add it, and a test above)."""
     import argparse
@@ -263,5 +282,5 @@ def test_every_subcommand_has_json():
         names.append(name)
         assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
     tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
-              "can-demo"}
+              "can-demo", "robust", "campaign"}
     assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"
