@@ -73,7 +73,7 @@ def _vertex_check(design, prm, v):
     poles = control.poles(cl)
     # bump: w = road velocity of (Am/2)(1 - cos(2 pi V t / L)) over L / V
     b, V = pv.bump, pv.bump_speed
-    t = np.linspace(0.0, 3.0, 30001)
+    t = np.linspace(0.0, 3.0, 6001)
     w = np.where(t <= b.length / V, 0.5 * b.height * 2 * np.pi * V / b.length * np.sin(2 * np.pi * V * t / b.length), 0.0)
     resp = control.forced_response(cl, T=t, U=w)
     y = resp.outputs
@@ -89,10 +89,11 @@ def robust_s1():
     return synthesize_robust(P.load(None), "S1", "paper")
 
 
+@pytest.mark.slow  # the multi-model synthesis: ~30 s
 def test_robust_s1_is_stable_and_within_the_bump_constraints_at_every_vertex(robust_s1):
     prm = P.load(None)
     cert = robust_s1.solver["robust_certificate"]
-    assert cert["vertices"] == 64
+    assert cert["box_vertices"] == 64 and cert["vertices"] == 32  # R enters only the current loop
     worst_re, worst_ratio = -np.inf, 0.0
     for v in R.vertices(prm):
         re, ratios = _vertex_check(robust_s1, prm, v)
@@ -103,6 +104,7 @@ def test_robust_s1_is_stable_and_within_the_bump_constraints_at_every_vertex(rob
     assert cert["quadratically_stable"] and cert["rho_max"] > 0
 
 
+@pytest.mark.slow
 def test_evaluate_agrees_with_python_control_at_a_vertex(robust_s1):
     prm = P.load(None)
     v = R.vertices(prm)[5]

@@ -32,9 +32,18 @@ from .lmi import _OK, LmiSolution, ScaledPlant, _Problem, scale_plant, scaling_f
 
 
 def vertex_plants(params: Params, scheme: str) -> list:
-    """Generalized plants at the vertices of ``params.robust`` (force scaled by phi / phi_nominal)."""
+    """The distinct generalized plants at the vertices of ``params.robust`` (force scaled by
+    phi / phi_nominal); vertices that differ only in parameters the continuous plant does not
+    contain (R, L of the current loop) give one plant."""
     from .. import robust as R
-    return [R.plant_at(params, R.at_point(params, v), scheme) for v in R.vertices(params)]
+    out, seen = [], set()
+    for v in R.vertices(params):
+        p = R.plant_at(params, R.at_point(params, v), scheme)
+        key = b"".join(np.ascontiguousarray(getattr(p, m)).tobytes() for m in ("A", "B2", "C1", "D12", "C2", "D22"))
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
 
 
 def solve_multimodel(params: Params, scheme: str, *, mode: str, rho: float) -> tuple[LmiSolution | None, str, ScaledPlant]:
@@ -150,11 +159,13 @@ def synthesize_robust(params: Params, scheme: str, mode: str | None = None):
     ctrl, cond = recover(sol, sp0)
     ver = _verified(params, scheme, mode, plant(params, scheme), ctrl, rho, float(sol.gamma), cond)
     cert = certificate(params, scheme, ctrl, solver=params.design.solver)
+    from .. import robust as R
+    cert["box_vertices"] = len(R.vertices(params))
     info = _solver_info(sol)
     info["robust_certificate"] = cert
     b = {k: [lo, hi] for k, (_, lo, hi) in params.robust.intervals(params).items() if hi > lo}
     notes = [MODE_GUARANTEES[mode],
-             f"designed against the {cert['vertices']} vertices of [robust] {b} with common LMI variables "
+             f"designed against the {cert['box_vertices']} vertices of [robust] {b} ({cert['vertices']} distinct plants) with common LMI variables "
              "(docs/design-notes.md#robust-design); controller recovered from the nominal plant",
              ("common-Lyapunov certificate over the box: quadratically stable; every energy-to-peak bound "
               f"<= 1 for road energy <= {cert['rho_max']:.4g} m^2/s (bump energy {params.rho_bump:.4g})")
