@@ -99,7 +99,16 @@ def test_robust_s1_is_stable_and_within_the_bump_constraints_at_every_vertex(rob
         re, ratios = _vertex_check(robust_s1, prm, v)
         worst_re, worst_ratio = max(worst_re, re), max(worst_ratio, *ratios)
     assert worst_re < 0, worst_re
-    assert worst_ratio <= 1.0, worst_ratio
+    assert worst_ratio <= 1.0, worst_ratio           # continuous loop, ideal force, the 10 cm bump
+    # the loop as emitted (1 kHz controller, i_ref clamp, current loop with the vertex's R and phi):
+    # every constraint holds on the bump up to 9.5 cm (rho = 0.0742 m^2/s, the energy the design
+    # notes state); at 9.8-10 cm the current loop's overshoot above the clamp reaches 1.0003 umax
+    fd = R.fixed_design(robust_s1, prm)
+    nom = P.override(prm, "bump", height=0.095)
+    assert nom.rho_bump == pytest.approx(0.0742, rel=1e-3)
+    for v in R.vertices(prm):
+        r = R.evaluate_point(fd, nom, v, road_duration=0.05)
+        assert r["stable"] and r["bump_constraints_ok"], (v, r)
     # the common-Lyapunov certificate holds at a road energy the text states
     assert cert["quadratically_stable"] and cert["rho_max"] > 0
 

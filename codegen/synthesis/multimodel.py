@@ -147,8 +147,18 @@ def synthesize_robust(params: Params, scheme: str, mode: str | None = None):
     from ..plant import plant
     from .design import MODE_GUARANTEES, Design, _solver_info, _verified
     from .recover import recover
+    from .. import params as P
+    from .. import robust as R
     mode = mode or params.design.mode
     rho = params.rho
+    user_params = params
+    phi_hi = R.box(params).get("phi", ("motor", params.motor.phi, params.motor.phi))[2]
+    tighten = params.motor.phi / phi_hi
+    if tighten < 1.0:
+        # the controller commands i_ref = u / phi_nominal, clamped at i_max: with phi up to phi_hi the
+        # applied force reaches (phi_hi / phi_nominal) x the clamp. Designing (and clamping) for
+        # umax x phi_nominal / phi_hi keeps the applied force within umax at every phi of the box.
+        params = P.override(params, "limits", umax=params.limits.umax * tighten)
     sol, status, sp0 = solve_multimodel(params, scheme, mode=mode, rho=rho)
     if sol is None:
         raise InfeasibleDesign(f"{scheme} {mode} --robust: the multi-model LMIs over the {len(vertex_plants(params, scheme))} "
@@ -158,8 +168,7 @@ def synthesize_robust(params: Params, scheme: str, mode: str | None = None):
                                 "solver": {"name": params.design.solver, "status": status}})
     ctrl, cond = recover(sol, sp0)
     ver = _verified(params, scheme, mode, plant(params, scheme), ctrl, rho, float(sol.gamma), cond)
-    cert = certificate(params, scheme, ctrl, solver=params.design.solver)
-    from .. import robust as R
+    cert = certificate(user_params, scheme, ctrl, solver=params.design.solver)  # against the true limits
     cert["box_vertices"] = len(R.vertices(params))
     info = _solver_info(sol)
     info["robust_certificate"] = cert
@@ -171,6 +180,10 @@ def synthesize_robust(params: Params, scheme: str, mode: str | None = None):
               f"<= 1 for road energy <= {cert['rho_max']:.4g} m^2/s (bump energy {params.rho_bump:.4g})")
              if cert["quadratically_stable"] else
              f"no common-Lyapunov certificate found (status {cert['status']}): stability over the box is only sampled"]
+    if tighten < 1.0:
+        notes.append(f"force limit for the design and the i_ref clamp: limits.umax x phi_nominal / phi_max = "
+                     f"{params.limits.umax:.6g} N (phi up to {phi_hi:g} N/A), so the applied force stays within "
+                     f"{user_params.limits.umax:g} N at every phi of the box; the design's parameters carry this umax")
     d = Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(sol.gamma), controller=ctrl,
                verification=ver, current_loop=design_current_loop(params), solver=info,
                split_condition=cond, envelope=None, notes=tuple(notes))
