@@ -271,7 +271,11 @@ def run_case(case: dict) -> dict:
     row.update(upper_faults=int(faults.value), finite=finite)
     if finite:
         z = np.column_stack([x_all[:-1], out_u, w])
-        se = E.step_energies(z, E.quadrature_matrices(F7, E.power_forms(prm), h))
+        # only the totals are used (metrics -> energy_totals): sum_k z_k' W z_k = <W, Z'Z>, one
+        # 7x7 Gram matrix instead of a quadratic form per step (a third of a case's time)
+        G = z.T @ z
+        se = {name: np.array([float(np.sum(Wm * G))])
+              for name, Wm in E.quadrature_matrices(F7, E.power_forms(prm), h).items()}
         res = SimResult(params=prm, road=road, label="campaign", t=t, states=x_all[:, :4].copy(),
                         current=x_all[:, 4].copy(), voltage=np.append(out_u, out_u[-1]),
                         i_ref=np.append(out_iref, out_iref[-1]), road_velocity=np.append(w, w[-1]),
