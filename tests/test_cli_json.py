@@ -198,8 +198,9 @@ def test_generate_json(tmp_path):
     obj = run_json("generate", "--out", "gen", cwd=tmp_path)
     assert obj["command"] == "generate" and set(obj["emissions"]) == {"S1", "S2", "S3"}
     got = assert_written(obj, tmp_path / "gen", cwd=tmp_path)
-    assert len(got) == sum(len(json.loads((tmp_path / "gen" / s / "manifest.json").read_text())["files"]) + 1
-                           for s in ("S1", "S2", "S3"))
+    # each scheme's files, its manifest and its ownership stamp, and the stamp of the whole tree
+    assert len(got) == 1 + sum(len(json.loads((tmp_path / "gen" / s / "manifest.json").read_text())["files"]) + 2
+                               for s in ("S1", "S2", "S3"))
 
 
 def test_check_json_reports_real_staleness(tmp_path):
@@ -263,6 +264,16 @@ def test_campaign_json(tmp_path):
     assert all(w["reproduce"].startswith("gen-controller campaign") for w in obj["worst"])
 
 
+def test_can_node_json(tmp_path):
+    """An ECU node alone on python-can's virtual bus (the node C through ctypes): no traffic, so it
+    ends at its idle timeout with exit 3, and --json prints its report as one object."""
+    obj = run_json("can-node", "ecu", "--bus", "virtual", "--channel", "nobody-here", "--idle-timeout", "0.3",
+                   "--build-dir", str(tmp_path / "build"), rc=3)
+    assert obj["command"] == "can-node" and obj["role"] == "ecu" and obj["exit_code"] == 3
+    assert obj["report"]["node"] == "SUSP_ECU" and obj["report"]["exit"] == "idle timeout"
+    assert obj["report"]["cycles"] == 0 and obj["written"] == []
+
+
 def test_every_subcommand_has_json():
     """No subcommand without --json (a new one must add it, and a test above)."""
     import argparse
@@ -282,5 +293,5 @@ def test_every_subcommand_has_json():
         names.append(name)
         assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
     tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
-              "can-demo", "robust", "campaign"}
+              "can-demo", "can-node", "fmu", "robust", "campaign"}
     assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"

@@ -1,7 +1,9 @@
 """`gen-controller generate` (also `gen-controller` without arguments): write the default designs.
 
 S1, S2 and S3 on the built-in (paper) parameters, paper mode, float, one folder each under ``--out``
-(default ./generated). Each folder is replaced atomically.
+(default ./generated). The whole ``--out`` tree (S1, S2, S3 and its ownership stamp) is replaced in one
+atomic exchange: a reader, or a run stopped at any instant (even by SIGKILL), sees either the complete
+old tree or the complete new one, never S1 from one config and S2/S3 from another.
 
 The controllers are the designs shipped in the package (``codegen/data/designs``) whenever the
 synthesis inputs are the built-in ones, a fresh synthesis otherwise (:func:`codegen.designs.design_for`):
@@ -34,23 +36,23 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .. import params as P
-    from ..emit import DEFAULT_SCHEMES, default_emissions, warnings
-    from ..fsutil import check_output_dir
-    from .emit import emission_result
+    from ..fsutil import STAMP, atomic_write_tree, check_output_dir
     from .output import Run
 
     run = Run("generate", getattr(args, "json", False))
     out = Path(args.out)
-    for scheme in DEFAULT_SCHEMES:
-        check_output_dir(out / scheme, "--out")
+    check_output_dir(out, "--out", kind="generate")  # before the (slower) designs and heavy imports
     params = P.load(args.config)
+    from ..emit import default_emissions, tree_files, warnings
+    from .emit import emission_result
     with run.phase("build", "S1-S3: designs, discretization, verification and rendering"):
         # everything is designed and verified before anything is written
         emissions = default_emissions(params, resynthesize=bool(getattr(args, "resynthesize", False)))
     lines, results = [], {}
+    with run.phase("write"):
+        atomic_write_tree(out, tree_files(emissions), "--out", kind="generate")  # S1-S3 in one step
+    run.wrote(out / STAMP)
     for scheme, em in emissions.items():
-        with run.phase("write"):
-            em.write(out / scheme, "--out")
         run.wrote_tree(out / scheme, em.files)
         for warn in warnings(em.manifest):
             run.warn(f"{scheme}: {warn}")

@@ -6,15 +6,16 @@
 #include <stdint.h>
 #include "semihost.h"
 
-extern uint32_t __data_load[], __data_start[], __data_end[], __bss_start[], __bss_end[];
-extern uint32_t __stack_top[];
+extern uint32_t regen_data_load[], regen_data_start[], regen_data_end[], regen_bss_start[], regen_bss_end[];
+extern uint32_t regen_stack_top[];
 int main(void);
 void Reset_Handler(void);
 void Fault_Handler(void);
+extern const uintptr_t vector_table[16];
 
 __attribute__((section(".vectors"), used))
 const uintptr_t vector_table[16] = {
-    (uintptr_t)__stack_top,
+    (uintptr_t)regen_stack_top,
     (uintptr_t)Reset_Handler,
     (uintptr_t)Fault_Handler, /* NMI */
     (uintptr_t)Fault_Handler, /* HardFault */
@@ -31,13 +32,15 @@ const uintptr_t vector_table[16] = {
 
 void Reset_Handler(void)
 {
-    uint32_t *src = __data_load;
-    uint32_t *dst;
-    for (dst = __data_start; dst < __data_end; ++dst, ++src) {
-        *dst = *src;
+    /* the linker symbols delimit the sections: their sizes in words from their addresses */
+    const uintptr_t data_words = ((uintptr_t)regen_data_end - (uintptr_t)regen_data_start) / sizeof(uint32_t);
+    const uintptr_t bss_words = ((uintptr_t)regen_bss_end - (uintptr_t)regen_bss_start) / sizeof(uint32_t);
+    uintptr_t i;
+    for (i = 0u; i < data_words; ++i) {
+        regen_data_start[i] = regen_data_load[i];
     }
-    for (dst = __bss_start; dst < __bss_end; ++dst) {
-        *dst = 0u;
+    for (i = 0u; i < bss_words; ++i) {
+        regen_bss_start[i] = 0u;
     }
 #if defined(__ARM_FP)
     /* CPACR: full access to CP10 and CP11 (the FPU) before any floating-point instruction */
