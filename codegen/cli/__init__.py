@@ -24,6 +24,8 @@ COMMANDS = {
     "can-demo": "can_demo",
     "can-node": "can_node",
     "config": "config",
+    "robust": "robust",
+    "campaign": "campaign",
     "fmu": "fmu",
 }
 
