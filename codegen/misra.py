@@ -34,10 +34,11 @@ CHECKS = "cppcheck --addon=misra (MISRA C:2012 incl. Amendments 1-2), C99"
 #: quantities of the same type (stroke and body velocity, i_ref and i_meas); the order is fixed
 #: by the header's parameter names and units, and changing the types would break the API
 CLANG_TIDY_CHECKS = "-*,clang-analyzer-*,bugprone-*,-bugprone-easily-swappable-parameters"
-#: the CAN C covered by the record: frame code and node logic (susp_step.c, the lock-step/bench
-#: step of the nodes, is not covered yet: it still has required findings, e.g. 21.6 for its
-#: snprintf summary and 17.7 for unused memset/memcpy results)
-CAN_CHECKED = ("susp_can.c", "susp_can.h", "susp_nodes.c", "susp_nodes.h")
+#: the CAN C covered by the record: frame code, node logic and the nodes' frame-in/frames-out step
+#: (susp_step.c, lock-step and bench link) with the bench-link header; the JSON report writer
+#: (susp_report.c, stdio) is Linux-only harness code like the mains
+CAN_CHECKED = ("susp_can.c", "susp_can.h", "susp_nodes.c", "susp_nodes.h", "susp_step.c", "susp_step.h",
+               "susp_hil.h")
 INSTALL_HINT = {"cppcheck": "apt-get install cppcheck", "clang-tidy": "apt-get install clang-tidy"}
 
 
@@ -301,7 +302,7 @@ DEVIATIONS: tuple[Deviation, ...] = (
         "semihost-arguments", "11.4", r"^semihost\.c$", r"^(open_args\[0\]|write_args\[1\]) = \(uintptr_t\)",
         "The ARM semihosting interface takes its arguments as a block of machine words, "
         "pointers included; the harness passes the console name and the buffer as addresses."),
-    # ---- CAN frame code (susp_can.c/.h, susp_nodes.c/.h) ----
+    # ---- CAN frame code (susp_can.c/.h, susp_nodes.c/.h, susp_step.c/.h, susp_hil.h) ----
     Deviation(
         "can-guard-return", "15.5", r"^susp_can\.c$", r"^return (-1|SUSP_CAN_RX_[A-Z_]+|rlo|rhi);",
         "The pack/unpack/check functions return an error code at the first failed check (null "
@@ -401,12 +402,12 @@ def deviations_markdown(files: dict[str, bytes], title: str) -> str:
              f"advisory {s['findings']['advisory']} (all listed below). clang-tidy: none.", ""]
     if "susp_can.c" in s["checked_files"]:
         lines += ["The Linux-only programs (`susp_ecu_main.c`, `susp_drive_main.c`, `can_socket.c`: "
-                  "SocketCAN, stdio, signal handling) are test and demonstration harness code, not "
-                  "part of an ECU: they use the standard library against rules 21.x and are not "
-                  "claimed MISRA compliant (cppcheck also reports rules 17.7, 10.x and 15.7 there).",
-                  "", "Not covered yet: `susp_step.c` (the nodes' lock-step and bench-link step): "
-                  "cppcheck still reports required findings there (21.6 for its snprintf summary, "
-                  "17.7, 15.7, 10.8).", ""]
+                  "SocketCAN, stdio, signal handling) and the nodes' JSON report writer "
+                  "(`susp_report.c`, snprintf) are test and demonstration harness code, not part of "
+                  "an ECU: they use the standard library against rules 21.x and are not claimed "
+                  "MISRA compliant (cppcheck also reports rules 17.7, 10.x and 15.7 there). The "
+                  "portable frame-in/frames-out step of the nodes (`susp_step.c`, lock-step and "
+                  "bench link) is checked with the frame code and node logic.", ""]
     if not s["deviations"]:
         lines += ["No deviations.", ""]
     for r in s["deviations"]:

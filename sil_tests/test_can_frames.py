@@ -135,7 +135,8 @@ def test_frame_and_node_logic_c_build_warning_free_on_host_and_cortex_m(tmp_path
     from codegen.canbus.nodes import PORTABLE
     portable = list(PORTABLE)       # no OS: frame C, node logic and its frame steps go onto the ECUs
     assert "susp_step.c" in portable
-    linux = [] if cc.startswith("arm") else ["can_socket.c", "susp_ecu_main.c", "susp_drive_main.c"]
+    linux = [] if cc.startswith("arm") else ["can_socket.c", "susp_report.c", "susp_ecu_main.c",
+                                             "susp_drive_main.c"]
     for src in portable + linux:
         r = subprocess.run([cc, *frames.CFLAGS_STRICT, *extra, "-O2", "-I", str(tmp_path), "-c", "-o",
                             str(tmp_path / (src + ".o")), str(tmp_path / src)], capture_output=True, text=True)

@@ -2,7 +2,9 @@
 
 Checked: the controller C of S1-S3 in float, double, fixed16 and fixed32 for the host, the
 Cortex-M4F and the Cortex-M0 (with the startup and semihosting C a target emission ships), and the
-CAN frame and node logic (susp_can.c, susp_nodes.c). Each must have no mandatory or required
+CAN frame code, node logic and the nodes' frame steps (susp_can.c, susp_nodes.c, susp_step.c and
+their headers; the stdio report writer susp_report.c and the SocketCAN mains are Linux-only harness
+code, not checked). Each must have no mandatory or required
 finding and no clang-tidy (clang-analyzer-*, bugprone-*) warning; every advisory finding must be
 one of the deviation record's entries (codegen.misra.DEVIATIONS, rendered into each emission's
 MISRA_DEVIATIONS.md and manifest ``misra``), and the record must list exactly the findings
@@ -183,6 +185,24 @@ def test_can_sources_ship_their_record(can_files):
     rec = misra.deviation_record(can_files)
     assert rec and all(f"Rule {r['rule']} ({r['category']}): {r['id']}" in text for r in rec)
     assert "mandatory 0, required 0" in text
+
+
+def test_every_portable_can_file_is_covered(can_files):
+    """Every C file that goes onto an ECU (nodes.PORTABLE, the frame steps susp_step.c included)
+    and the headers they include from the emission are checked; the stdio report writer is not
+    portable code and stays out of susp_step.c."""
+    from codegen.canbus import dbc, nodes
+    for name in nodes.PORTABLE:
+        assert name in can_files, f"{name} (portable CAN C) is not MISRA-checked"
+        for inc in re.findall(r'^#include "([^"]+)"', can_files[name].decode(), re.M):
+            assert inc in can_files, f"{inc} (included by {name}) is not MISRA-checked"
+    step = can_files["susp_step.c"].decode()
+    assert "<stdio.h>" not in step and "printf" not in step
+    assert nodes.REPORT not in misra.CAN_CHECKED
+    prm = P.load(None)
+    text = nodes.node_sources(dbc.network(prm), emit.build(prm, "S1"))["MISRA_DEVIATIONS.md"].decode()
+    assert "`susp_step.c`" in text.split("Files checked:")[1].split("\n")[0]
+    assert "not covered" not in text.lower()
 
 
 @pytest.mark.slow

@@ -34,9 +34,13 @@ def hil_stream_bytes(n_sub: int) -> dict[str, int]:
 def hil_parts(n_bytes: int) -> int:
     """64-byte frames that carry a stream of ``n_bytes`` (SUSP_HIL_PARTS)."""
     return -(-n_bytes // HIL_PART_LEN)
-NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "susp_step.h", "susp_step.c", "can_socket.h",
-                  "can_socket.c", "susp_hil.h", "susp_ecu_main.c", "susp_drive_main.c")
+NODE_TEMPLATES = ("susp_nodes.h", "susp_nodes.c", "susp_step.h", "susp_step.c", "susp_report.h",
+                  "susp_report.c", "can_socket.h", "can_socket.c", "susp_hil.h", "susp_ecu_main.c",
+                  "susp_drive_main.c")
 PORTABLE = ("susp_can.c", "susp_nodes.c", "susp_step.c")
+#: hosted (stdio) harness C, not part of an ECU: the nodes' JSON reports, used by the mains and
+#: by the ctypes library of ``can-demo --bus virtual``
+REPORT = "susp_report.c"
 LIBRARY = "libsusp_nodes.so"
 
 
@@ -94,7 +98,7 @@ def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool |
     if sanitize:
         which = "address,undefined" if sanitize is True else str(sanitize)
         flags += ["-g", f"-fsanitize={which}", "-fno-sanitize-recover=all"]
-    common = ["susp_can.c", "susp_nodes.c", "susp_step.c", "can_socket.c"]
+    common = [*PORTABLE, REPORT, "can_socket.c"]
     targets = {"susp_ecu": ["susp_ecu_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"],
                "susp_drive": ["susp_drive_main.c", f"{prefix}_upper.c", f"{prefix}_current.c"]}
     tag = hashlib.sha256(b"".join(files[k] for k in sorted(files)) + " ".join(flags).encode()).hexdigest()[:16]
@@ -114,7 +118,7 @@ def build_nodes(net: Network, emission, out_dir: str | Path, *, sanitize: bool |
 
 def build_library(net: Network, emission, out_dir: str | Path, *, cc: str | None = None) -> Path:
     """Compile the portable node logic of both nodes (frame C, ``susp_nodes.c``, ``susp_step.c``
-    and the controller C) into one shared library in ``out_dir`` and return its path.
+    and the controller C) and the report harness ``susp_report.c`` into one shared library in ``out_dir`` and return its path.
 
     Why: where no SocketCAN exists (python-can's ``virtual`` interface, macOS, Windows) the same
     generated C runs the ECU and the drive, called through ctypes by :mod:`.cnodes`."""
@@ -128,7 +132,7 @@ def build_library(net: Network, emission, out_dir: str | Path, *, cc: str | None
     cc = cc or compiler()
     prefix = emission.prefix
     flags = [*CFLAGS_STRICT, "-O2", "-fPIC", "-shared"]
-    srcs = [*PORTABLE, f"{prefix}_upper.c", f"{prefix}_current.c"]
+    srcs = [*PORTABLE, REPORT, f"{prefix}_upper.c", f"{prefix}_current.c"]
     tag = hashlib.sha256(b"".join(files[k] for k in sorted(files)) + " ".join(flags).encode()).hexdigest()[:16]
     lib = out / LIBRARY
     stamp = out / ".library-tag"
