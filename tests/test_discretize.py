@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import math
 
+import control
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
@@ -50,13 +51,37 @@ def test_sample_plant_matches_scipy_zoh():
     np.testing.assert_allclose(Gam, Bd, rtol=1e-12, atol=1e-14)
 
 
-def test_dhinf_norm_against_frequency_grid():
-    dd = _dd("S1")
+def _independent_discrete_loop(dd):
+    """Held road velocity -> z of the sampled loop, built with python-control only: the generalized
+    plant ZOH-sampled by ``control.c2d`` and closed with the discrete controller by ``lft`` (not
+    :func:`codegen.discretize.discrete_closed_loop`)."""
+    p = dd.design.plant
+    C = np.vstack([p.C1, p.Cy])
+    D = np.block([[p.D11, p.D12], [np.zeros((2, 2))]])
+    Gd = control.c2d(control.ss(p.A, np.hstack([p.B1, p.B2]), C, D), dd.ts_upper, method="zoh")
+    K = control.ss(dd.Ad, dd.Bd, dd.Cd, dd.Dd, dd.ts_upper)
+    cl = Gd.lft(K, nu=1, ny=2)
+    return tuple(np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
+
+
+@pytest.mark.parametrize("scheme", ["S1", "S2"])
+def test_dhinf_norm_against_frequency_grid(scheme):
+    """The package's discrete norm (bilinear map + Hamiltonian bisection on its own closed loop)
+    against a dense frequency grid of the loop python-control builds: the grid is a lower bound
+    (<= the norm up to rounding, 1e-9), and 2 x 20000 points put it within 2e-3 of the peak (the
+    peak's curvature at the ~11 Hz wheel-hop resonance over a grid step of pi/20000 rad/sample)."""
+    dd = _dd(scheme)
     cl = discrete_closed_loop(dd.design.plant, dd.Ad, dd.Bd, dd.Cd, dd.Dd, dd.ts_upper)
     hn, theta = dhinf_norm(cl.A, cl.Bw, cl.Cz, cl.Dz)
-    grid = _grid_norm(cl.A, cl.Bw, cl.Cz, cl.Dz)
+    Ai, Bi, Ci, Di = _independent_discrete_loop(dd)
+    # same poles: the two loops are the same system
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(cl.A)), np.sort_complex(np.linalg.eigvals(Ai)),
+                               rtol=1e-8, atol=1e-10)
+    grid = _grid_norm(Ai, Bi, Ci, Di)
     assert grid <= hn * (1 + 1e-9)
     assert grid >= hn * (1 - 2e-3)
+    if scheme != "S1":
+        return
     # the peak is at the wheel-hop frequency sqrt(ku/mu) (docs/design-notes.md#invariant-point), ~11 Hz
     assert dd.verification.hinf_frequency_hz == pytest.approx(math.sqrt(200000 / 40) / (2 * math.pi), rel=0.05)
 
@@ -107,7 +132,13 @@ def test_refuses_a_sampled_loop_that_is_unstable():
 def test_refuses_norm_degradation_beyond_limit():
     dd = _dd("S2", method="zoh", delay=True, rate_upper=500.0)
     deg = dd.verification.norm_degradation
-    assert 0.005 < deg < 0.1
+    # recomputed here: norm of python-control's sampled loop (grid, within 2e-3: see the grid test)
+    # over the continuous norm minus 1
+    grid = _grid_norm(*_independent_discrete_loop(dd))
+    assert deg == pytest.approx(grid / dd.design.verification.hinf_norm - 1, abs=2e-3 * (1 + deg))
+    # accepted at the default limit (params: sampling.max_norm_degradation = 0.10), and > 0 so that
+    # half of it is a limit the design violates
+    assert 0 < deg < P.load(None).sampling.max_norm_degradation
     with pytest.raises(VerificationError, match="max_norm_degradation"):
         _dd("S2", method="zoh", delay=True, rate_upper=500.0, max_norm_degradation=deg / 2)
 

@@ -354,3 +354,101 @@ def test_back_calculation_equilibrium_from_the_tracking_time(prm):
     e = i - i_ref
     u_unsat = -k1 * i - k2 * st.sigma
     assert (u_unsat - d.u_max) == pytest.approx(-e / kaw, rel=1e-6)
+
+
+def test_clamping_freezes_the_integrator_while_saturated_and_pushing(prm):
+    """Mutant: clamping anti-windup that never freezes. The clamping law (Astrom & Hagglund, sect.
+    3.5, "conditional integration"): while U is limited and the error would drive U_unsat further
+    beyond the limit, sigma is held. With an unreachable reference, sigma must therefore stop
+    changing once saturated (exactly: no increment is added), whereas plain integration would
+    change it by ts e every step."""
+    prm = P.override(prm, "current_loop", anti_windup="clamping")
+    d = design_current_loop(prm)
+    R, L = prm.motor.resistance, prm.motor.inductance
+    ts = 1.0 / prm.sampling.rate_lower
+    ad = math.exp(-R / L * ts)
+    bd = (1 - ad) / R
+    st, i = CurrentLoopState(), 0.0
+    i_ref = 2.0 * d.u_max / R
+    for _ in range(5000):
+        u, sat = current_loop_step(d, st, i_ref, i)
+        i = ad * i + bd * u
+    frozen = st.sigma
+    for _ in range(100):
+        u, sat = current_loop_step(d, st, i_ref, i)
+        i = ad * i + bd * u
+    assert sat and st.sigma == frozen
+
+
+def test_default_stroke_range_is_twice_hmax(prm):
+    """Mutant: STROKE_RANGE_FACTOR changed. README [sensors]: stroke_range defaults to 2 hmax; the
+    manifest's stroke_range_m must be that (computed here from the parameters)."""
+    from codegen.emit import build
+    man = build(prm, "S1", precision="float").manifest
+    assert prm.sensors.stroke_range is None
+    assert man["limits"]["stroke_range_m"] == pytest.approx(2 * prm.limits.hmax, rel=1e-9)
+
+
+def test_python_reference_accepts_exactly_the_range(dd):
+    """Mutant: the Python reference of the upper step made exclusive at the range (discretize.py);
+    same inclusive rule as the generated C (header: values beyond the range give RANGE)."""
+    from codegen.discretize import STATUS_RANGE
+    r = dd.ranges
+    for y in ([r.stroke, 0.0], [-r.stroke, 0.0], [0.0, r.body_velocity], [0.0, -r.body_velocity]):
+        ref = dd.upper_reference()
+        ref.step(y)
+        assert not ref.status & STATUS_RANGE, y
+        beyond = [math.nextafter(v, math.copysign(math.inf, v)) if v else 0.0 for v in y]
+        ref.step(beyond)
+        assert ref.status == STATUS_RANGE, beyond
+
+
+FIXED_EDGE = r"""
+#include <stdio.h>
+#include "{p}.h"
+int main(void) {{
+    {p}_upper_instance u;
+    const long lim[2] = {{ {P}_STROKE_LIMIT, {P}_BODY_VELOCITY_LIMIT }};
+    int k, sgn;
+    for (k = 0; k < 2; ++k) {{
+        for (sgn = -1; sgn <= 1; sgn += 2) {{
+            long e = sgn * lim[k], b = sgn * (lim[k] + 1);
+            unsigned se, sb;
+            {p}_upper_init(&u);
+            (void){p}_upper_step(&u, ({wt})(k == 0 ? e : 0), ({wt})(k == 1 ? e : 0));
+            se = u.status;
+            {p}_upper_init(&u);
+            (void){p}_upper_step(&u, ({wt})(k == 0 ? b : 0), ({wt})(k == 1 ? b : 0));
+            sb = u.status;
+            printf("%ld %u %u\n", e, se, sb);
+        }}
+    }}
+    return 0;
+}}
+"""
+
+
+def test_fixed_step_accepts_exactly_the_integer_limit(tmp_path, prm):
+    """Mutant: the fixed-point range check made exclusive (fixed.c.j2). At exactly the plan's
+    integer limit (limits_q of <prefix>_plan.json, = round(range x 2^frac)) the compiled C must not
+    answer RANGE; one LSB beyond it must (RANGE = 2)."""
+    from codegen.emit import build
+    cc = shutil.which("gcc")
+    assert cc, "gcc is missing: apt-get install gcc (scripts/setup.sh)"
+    em = build(prm, "S1", precision="fixed16")
+    pfx = em.prefix
+    for name, data in em.files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(data)
+    plan = json.loads(em.files[f"{pfx}_plan.json"])
+    src = FIXED_EDGE.format(p=pfx, P=pfx.upper(), wt="int16_t")
+    (tmp_path / "edge.c").write_text(src)
+    subprocess.run([cc, "-std=c99", "-O1", "-I", str(tmp_path), "-o", str(tmp_path / "edge"),
+                    str(tmp_path / "edge.c"), str(tmp_path / f"{pfx}.c")], check=True)
+    out = subprocess.run([str(tmp_path / "edge")], capture_output=True, text=True, check=True).stdout.split("\n")
+    rows = [tuple(int(x) for x in line.split()) for line in out if line.strip()]
+    lq = plan["limits_q"] if "limits_q" in plan else plan["checks"]["limits_q"]
+    assert sorted({abs(e) for e, _, _ in rows}) == sorted({lq["stroke"], lq["body_velocity"]})
+    for e, se, sb in rows:
+        assert not se & 2, (e, se)
+        assert sb & 2, (e, sb)
