@@ -251,11 +251,11 @@ def _env(copy: Path) -> dict:
     return env
 
 
-def run_mutant(m: Mutant, workdir: Path, fallback: bool, timeout: float) -> dict:
+def run_mutant(m: Mutant, base: Path, workdir: Path, fallback: bool, timeout: float) -> dict:
     t0 = time.monotonic()
     copy = Path(tempfile.mkdtemp(prefix=f"{m.id}.", dir=workdir))
     try:
-        shutil.copytree(ROOT, copy, ignore=IGNORE, dirs_exist_ok=True)
+        shutil.copytree(base, copy, dirs_exist_ok=True)
         f = copy / m.file
         text = f.read_text()
         for old, new in m.edits:
@@ -330,8 +330,11 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     results = []
     try:
+        # one snapshot of the checkout for the whole run (later edits to it do not leak in)
+        base = workdir / "base"
+        shutil.copytree(ROOT, base, ignore=IGNORE)
         with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as ex:
-            futs = {ex.submit(run_mutant, m, workdir, not args.no_fallback, args.timeout): m for m in sel}
+            futs = {ex.submit(run_mutant, m, base, workdir, not args.no_fallback, args.timeout): m for m in sel}
             for fut in concurrent.futures.as_completed(futs):
                 r = fut.result()
                 results.append(r)
