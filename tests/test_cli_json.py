@@ -13,6 +13,7 @@ import csv
 import hashlib
 import io
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -103,6 +104,33 @@ def test_synth_json():
     assert obj["written"] == [] and "synthesis" in obj["timings_s"]
     # gamma bounds the verified norm (both reported; the bound is the LMI's)
     assert obj["hinf_norm_verified"] <= obj["gamma"] * (1 + 1e-3)
+    # the reported numbers are those of the reported controller: closed loop formed here with
+    # python-control's LFT, H-inf norm by SLICOT AB13DD (tol 1e-10; rel 1e-6 as in test_synthesis.py),
+    # the generalized-H2 norms from a Gramian solved here, the poles as eigenvalues
+    import control
+    import scipy.linalg as sla
+    from slycot import ab13dd
+
+    from codegen.plant import plant
+    prm = P.load(None)
+    p = plant(prm, "S1")
+    k = {m: np.atleast_2d(np.array(obj["controller"][m], float)) for m in "ABCD"}
+    G = control.ss(p.A, np.hstack([p.B1, p.B2]), np.vstack([p.C1, p.C2, p.Cy]),
+                   np.block([[p.D11, p.D12], [p.D21, p.D22], [p.Dy, np.zeros((2, 1))]]))
+    cl = G.lft(control.ss(k["A"], k["B"], k["C"], k["D"]), nu=1, ny=2)
+    nz = p.C1.shape[0]
+    A, B, C, D = (np.asarray(m, float) for m in (cl.A, cl.B, cl.C, cl.D))
+    n = A.shape[0]
+    g, _ = ab13dd("C", "I", "N", "D", n, 1, nz, A, np.eye(n), B, C[:nz], D[:nz], tol=1e-10)
+    assert obj["hinf_norm_verified"] == pytest.approx(float(g), rel=1e-6)
+    W = sla.solve_continuous_lyapunov(A, -B @ B.T)
+    C4 = C[nz:nz + 3]
+    assert obj["gh2_norms"] == pytest.approx(list(np.sqrt(np.diag(C4 @ W @ C4.T))), rel=1e-6)
+    assert obj["peak_bounds_verified"] == pytest.approx([math.sqrt(obj["rho"]) * x for x in obj["gh2_norms"]], rel=1e-12)
+    got = np.sort_complex([complex(*z) if isinstance(z, list) else complex(z) for z in obj["closed_loop_poles"]])
+    assert got.size == n
+    # poles of the same matrix up to eigenvalue conditioning (1e-6 relative of the largest |pole|)
+    assert np.allclose(got, np.sort_complex(np.linalg.eigvals(A)), rtol=0, atol=1e-6 * np.max(np.abs(got)))
 
 
 def test_synth_infeasible_json_then_one_line_error():
@@ -226,6 +254,19 @@ def test_report_json(tmp_path):
     assert obj["figures"] == sorted(p.name for p in out.glob("*.png"))
     on_disk = json.loads((out / "metrics.json").read_text())
     assert [r["label"] for r in obj["metrics"]["bump"]] == [r["label"] for r in on_disk["bump"]]
+    assert obj["metrics"] == on_disk
+    # a value, not only the keys: S1's peak stroke ratio on the bump recomputed here by simulating the
+    # packaged design with the simulator's public API (same inputs; rel 1e-9 = rounding of the JSON's
+    # shortest-repr floats, which round-trip exactly, plus the simulator's own determinism)
+    from codegen import road, simulate
+    from codegen.energy import metrics
+    prm = P.load(None)
+    s1 = next(r for r in obj["metrics"]["bump"] if r["label"] == "S1")
+    res = simulate.run(prm, "S1", road.bump(prm, duration=s1["duration_s"]))
+    m = metrics(res, prm)
+    assert s1["peak_stroke_ratio"] == pytest.approx(m["peak_stroke_ratio"], rel=1e-9)
+    # and the stroke ratio is the peak stroke over hmax, recomputed from the series
+    assert m["peak_stroke_ratio"] == pytest.approx(np.max(np.abs(res.states[:, 0])) / prm.limits.hmax, rel=1e-12)
 
 
 def test_can_demo_json(tmp_path):

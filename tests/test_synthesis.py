@@ -99,9 +99,21 @@ def test_rigorous_infeasible_with_envelope(default_params):
     res = ei.value.result
     assert res["feasible"] is False
     env = res["envelope"]
-    # docs/design-notes.md#energy-to-peak-guarantee: best worst-case peak about 1.9, guaranteed bump about 5 cm
-    assert 1.7 < env["best_peak"] < 2.1
-    assert 0.04 < env["bump_height_max_m"] < 0.06
+    # docs/design-notes.md#energy-to-peak-guarantee states best worst-case peak sqrt(rho_bump t*) = 1.92
+    # (3 digits: +/- 0.005); the largest bump is then the 10 cm bump divided by it, 5.2 cm
+    assert env["best_peak"] == pytest.approx(1.92, abs=0.005)
+    assert env["bump_height_max_m"] == pytest.approx(default_params.bump.height / 1.92, rel=0.005 / 1.92 + 1e-9)
+    # independent bracket: the envelope design (rigorous, rho = 0.98 rho_max) has peaks <= 1 at its
+    # rho, so its energy-to-peak gains (Gramian computed here from python-control's LFT) give, at the
+    # bump's energy, a worst case between the optimum best_peak (no controller beats it) and
+    # best_peak / sqrt(0.98) (1e-6: the Lyapunov solve and the solver's 1e-9 tolerances)
+    d = synthesize_cached(default_params, "S1", "rigorous", True)
+    cl, nz = lft_closed_loop(default_params, "S1", d.controller)
+    A4, B4, C4 = (np.asarray(m) for m in (cl.A, cl.B, cl[nz:nz + 3, :].C))
+    W = sla.solve_continuous_lyapunov(A4, -B4 @ B4.T)
+    worst = math.sqrt(default_params.rho_bump) * float(np.max(np.sqrt(np.diag(C4 @ W @ C4.T))))
+    margin = d.rho / env["rho_max"]
+    assert env["best_peak"] * (1 - 1e-6) <= worst <= env["best_peak"] / math.sqrt(margin) * (1 + 1e-6)
     assert env["bump_height_max_m"] == pytest.approx(
         0.1 * math.sqrt(env["rho_max"] / default_params.rho_bump), rel=1e-12)
     assert env["best_peak"] == pytest.approx(math.sqrt(default_params.rho_bump / env["rho_max"]), rel=1e-9)
@@ -144,12 +156,39 @@ def test_rigorous_beyond_envelope_never_returns_a_design(default_params):
             synthesize(P.override(default_params, "design", rho=factor * rho_max), "S1", "rigorous")
 
 
-def test_reproducible_to_nine_digits(default_params):
-    a = synthesize(default_params, "S2", "paper")
-    b = synthesize(default_params, "S2", "paper")
+_SYNTH_IN_CHILD = (
+    "import json, sys; from codegen import params as P; from codegen.synthesis import synthesize;"
+    "d = synthesize(P.load(None), 'S2', 'paper');"
+    "json.dump({'gamma': d.gamma, **{k: getattr(d.controller, k).tolist() for k in 'ABCD'}}, sys.stdout)")
+
+
+def _synth_in_child(**env):
+    import json
+    import os
+    import subprocess
+    import sys
+    e = dict(os.environ, **env)
+    e.setdefault("PYTHONPATH", os.getcwd())
+    proc = subprocess.run([sys.executable, "-c", _SYNTH_IN_CHILD], capture_output=True, text=True, env=e)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+def test_reproducible_across_processes_hash_seeds_and_blas_kernels():
+    """Two fresh interpreters with different hash seeds (dict/set order) give the same controller to
+    1e-9 (the solver's tolerances are 1e-9: tol_gap_rel, tol_feas); a third with another OpenBLAS
+    kernel reaches the same gamma to 1e-5 (the README's promise for `check`; its controller may
+    differ: the LMI optimum is unique in gamma only, see README "Designs are inputs")."""
+    import platform
+    a = _synth_in_child(PYTHONHASHSEED="1")
+    b = _synth_in_child(PYTHONHASHSEED="4242")
     for k in "ABCD":
-        x, y = getattr(a.controller, k), getattr(b.controller, k)
+        x, y = np.array(a[k]), np.array(b[k])
         assert np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.max(np.abs(x)))
+    kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
+    assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"
+    c = _synth_in_child(PYTHONHASHSEED="7", OPENBLAS_CORETYPE=kernel)
+    assert c["gamma"] == pytest.approx(a["gamma"], rel=1e-5)
 
 
 def test_pole_region_is_respected(default_params):
