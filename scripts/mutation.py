@@ -4,6 +4,8 @@
 Each mutant is one (or a few) exact textual replacements in one file, with what it breaks. For each
 mutant the harness
 
+0. checks the baseline: the unmutated snapshot, regenerated, passes every mapped test file (else
+   a failing test would "kill" mutants);
 1. copies the repository (without .git and caches) to a temporary folder and applies the mutant;
 2. regenerates ``generated/`` there from the mutated code (``python -m codegen``), so that the
    byte comparison with committed output cannot be what kills it (if the generator itself refuses
@@ -289,6 +291,22 @@ def run_mutant(m: Mutant, base: Path, workdir: Path, fallback: bool, timeout: fl
         shutil.rmtree(copy, ignore_errors=True)
 
 
+def baseline(sel, base: Path, timeout: float) -> str | None:
+    """Regenerate and run every mapped test file on the unmutated snapshot: a mutant "killed" by a
+    test that fails anyway would be a false kill."""
+    env = _env(base)
+    gen = subprocess.run([sys.executable, "-m", "codegen"], cwd=base, env=env, capture_output=True, text=True,
+                         timeout=timeout)
+    if gen.returncode != 0:
+        return f"generation exit {gen.returncode}: {gen.stderr.strip()[-300:]}"
+    files = sorted({t for m in sel for t in m.tests})
+    r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=",
+                        *files], cwd=base, env=env, capture_output=True, text=True, timeout=6 * timeout)
+    if r.returncode != 0:
+        return _first_failure(r.stdout) or r.stdout[-500:]
+    return None
+
+
 def _first_failure(out: str) -> str | None:
     for line in out.splitlines():
         if line.startswith(("FAILED ", "ERROR ")):
@@ -303,6 +321,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (default 2)")
     ap.add_argument("--no-fallback", action="store_true", help="do not rerun survivors on the fast tier")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per pytest run")
+    ap.add_argument("--skip-baseline", action="store_true",
+                    help="do not first check that the unmutated checkout passes the mapped tests")
     ap.add_argument("--report", default="", help="write the results as JSON to this file")
     args = ap.parse_args(argv)
 
@@ -333,6 +353,12 @@ def main(argv=None) -> int:
         # one snapshot of the checkout for the whole run (later edits to it do not leak in)
         base = workdir / "base"
         shutil.copytree(ROOT, base, ignore=IGNORE)
+        if not args.skip_baseline:
+            err = baseline(sel, base, args.timeout)
+            if err:
+                print(f"baseline: the unmutated checkout fails its own mapped tests: {err}", file=sys.stderr)
+                return 2
+            print(f"baseline: unmutated checkout passes its mapped tests ({time.monotonic() - t0:.0f} s)", flush=True)
         with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as ex:
             futs = {ex.submit(run_mutant, m, base, workdir, not args.no_fallback, args.timeout): m for m in sel}
             for fut in concurrent.futures.as_completed(futs):

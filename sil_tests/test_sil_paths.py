@@ -65,11 +65,19 @@ def test_anti_windup_back_calculation():
     dd = emission("S1", "double").discrete
     cl = dd.current_loop
     lo = library("S1", "double", "gcc").lower()
-    k2, umax, kaw = cl.Kd[1], cl.u_max, cl.kaw_d
+    k1, k2, umax = cl.Kd[0], cl.Kd[1], cl.u_max
+    # the back-calculation gain derived here, not read from the design: kaw = 1 / (k2 Tt) with the
+    # tracking time Tt = 1 / (tracking_gain wn), wn = 2 pi bandwidth_hz (Astrom & Hagglund,
+    # "Advanced PID control", 2006, sect. 3.5)
+    tt = 1.0 / (prm.current_loop.tracking_gain * 2 * math.pi * prm.current_loop.bandwidth_hz)
+    kaw = 1.0 / (k2 * tt)
     t_rev, sigma, U1 = _windup_run(lo, dd.ts_lower, 5000, 20000)
     assert np.all(np.abs(U1[10:]) == umax)  # saturated throughout
+    # equilibrium of sigma+ = sigma + ts (e + kaw (U_unsat - U)) with i_meas = 0, e = -11 A:
+    # U_unsat = U_max + 11 / kaw, U_unsat = -k2 sigma. 1e-6: sigma's error contracts by 1 - ts/Tt
+    # (~0.91) per sample, so 5000 samples leave rounding only; the C's constants have 10 digits
     u_eq = umax + 11.0 / kaw
-    assert abs(k2 * sigma) <= 1.01 * u_eq, "integral wound up beyond the back-calculation equilibrium"
+    assert -k2 * sigma == pytest.approx(u_eq, rel=1e-6), "integral not at the back-calculation equilibrium"
     assert t_rev < 0.01
     from codegen.emit import build
     L_none = sil.load(build(P.override(prm, "current_loop", anti_windup="none"), "S1", precision="double"), "gcc")

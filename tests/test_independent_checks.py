@@ -331,11 +331,12 @@ def test_back_calculation_equilibrium_from_the_tracking_time(prm):
 
     Hand derivation: a saturated loop with an unreachable reference settles where the integrator
     stops, sigma+ = sigma + ts (e + kaw (U_unsat - U)) = sigma, so U_unsat - U_max = -e / kaw with
-    the back-calculation gain kaw = 1 / (k2 Tt), Tt = 1 / (tracking_gain wn) (Astrom & Hagglund,
+    the back-calculation gain kaw = 1 / (k2 Tt), Tt = 1 / (tracking_gain wn), wn = 2 pi bandwidth_hz (Astrom & Hagglund,
     "Advanced PID control", 2006, sect. 3.5). k2 is taken from the pole placement, Tt from the
     parameters, U_unsat from the state; the plant is the exact ZOH motor I+ = ad I + bd U written
-    here from R, L. Tolerance 1e-6 relative: the iteration converges geometrically (2e4 steps; sigma's error
-    contracts by 1 - ts / Tt per step), so it is limited by rounding."""
+    here from R, L. Tolerance 1e-6 relative: the iteration converges geometrically (1.2e5 steps: the
+    current settles with ad = exp(-R ts / L) ~ 0.99969 per step, e^-37 after 1.2e5, and sigma's
+    error contracts by 1 - ts / Tt ~ 0.91 per step), so it is limited by rounding."""
     prm = P.override(prm, "current_loop", anti_windup="back-calculation")
     d = design_current_loop(prm)
     R, L = prm.motor.resistance, prm.motor.inductance
@@ -343,11 +344,11 @@ def test_back_calculation_equilibrium_from_the_tracking_time(prm):
     ad = math.exp(-R / L * ts)
     bd = (1 - ad) / R
     k1, k2 = float(d.Kd[0]), float(d.Kd[1])
-    tt = 1.0 / (prm.current_loop.tracking_gain * d.wn)
+    tt = 1.0 / (prm.current_loop.tracking_gain * 2 * math.pi * prm.current_loop.bandwidth_hz)
     kaw = 1.0 / (k2 * tt)
     i_ref = 2.0 * d.u_max / R                 # twice the largest reachable current: saturates
     st, i = CurrentLoopState(), 0.0
-    for _ in range(20_000):
+    for _ in range(120_000):
         u, sat = current_loop_step(d, st, i_ref, i)
         i = ad * i + bd * u
     assert sat and u == d.u_max
