@@ -24,10 +24,23 @@ def _em(scheme="S1", precision="float"):
     return build(P.load(None), scheme, precision=precision)
 
 
-def test_same_inputs_give_identical_bytes():
+def test_same_inputs_give_identical_bytes(tmp_path):
+    """Byte-identical output from two fresh interpreters with different hash seeds (set/dict order
+    of anything that reaches the output would show), and equal to this process's emission."""
+    import os
+    import subprocess
+    import sys
     a = _em("S2")
-    b = build(P.load(None), "S2")
-    assert a.files == b.files
+    trees = []
+    for seed in ("1", "31337"):
+        out = tmp_path / f"o{seed}"
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        env.setdefault("PYTHONPATH", os.getcwd())
+        r = subprocess.run([sys.executable, "-m", "codegen", "emit", "--scheme", "S2", "--out", str(out)],
+                           capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr[-2000:]
+        trees.append({p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()})
+    assert trees[0] == trees[1] == a.files
     assert not any(b"2026" in v or b"time" in v.lower() for k, v in a.files.items() if k.endswith((".c", ".h")))
 
 
