@@ -233,8 +233,23 @@ def test_regen_only_never_delivers_mechanical_power(session):
     ratio = sim.substeps
     v = sim.suspension_velocity[:-1][::ratio]
     assert v.size == sim.lower_i_ref.size
-    assert np.all(sim.lower_i_ref * v <= 0.0)
+    assert np.all(sim.lower_i_ref * v <= 0.0)     # every applied reference absorbs power
     assert np.any(r.applied_flags & 2)            # the clamp was active at some samples
+    # judged by the power the actuator actually delivers to the car, u v = phi I v (W), computed here
+    # from the plant's current and velocity series (docs/design-notes.md#recovered-power-sign: the
+    # actuator pushes +u on the body, -u on the wheel): over the run it only absorbs, and it delivers
+    # power only while the current decays after its reference was clamped to 0 A
+    nominal = res["nominal"].sim
+    def delivered(s):
+        p = P.motor.phi * s.current * (s.states[:, 1] - s.states[:, 3])
+        return float(np.trapezoid(p, s.t)), float(np.trapezoid(np.maximum(p, 0.0), s.t))
+    net, pos = delivered(sim)
+    net_a, pos_a = delivered(nominal)
+    assert net < 0
+    assert pos_a > 0                              # the active controller does motor: the check can fail
+    # measured: 0.0021 J against the active run's 4.8 J (4e-4); 0.1 leaves 250 x for the bus timing
+    # (a drive that motors like the active controller delivers ~1 x)
+    assert pos <= 0.1 * pos_a
     _bounded(r)
 
 
@@ -246,6 +261,17 @@ def test_realtime_mode_runs_and_reports_latency(session):
     assert lat.size == n and r.ecu["cycles"] >= 1
     assert r.drive["samples"] == r.sim.lower_u.size   # every sample served
     got = lat[np.isfinite(lat)]
-    assert np.all(got > 0)          # how many arrive in time depends on the machine: bench/can.py
-    assert r.rt["missed"].size == n
+    # how many arrive in time, and how late, depends on the machine (bench/can.py measures it; a
+    # loaded user-mode-linux host shows 0.2 s): no bound on the latency is asserted here. What does
+    # not depend on timing: a latency is a positive time, and a cycle is missed exactly when no
+    # command came within the budget or the cycle overran
+    assert np.all(got > 0)
+    missed, overrun = r.rt["missed"], r.rt["overrun"]
+    assert missed.size == n and overrun.size == n
+    np.testing.assert_array_equal(missed, ~np.isfinite(lat) | overrun)
+    # a missed command is not invented: the drive applied the previous cycle's reference there
+    _, iref = _applied_per_cycle(r)
+    for k in np.flatnonzero(~np.isfinite(lat))[:50]:
+        if 0 < k < iref.size:
+            assert iref[k] == iref[k - 1], k
     _bounded(r)
