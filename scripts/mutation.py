@@ -87,7 +87,7 @@ MUTANTS: list[Mutant] = [
       ["tests/test_synthesis.py"]),
     M("stability-unchecked", "codegen/synthesis/verify.py", "    stable = bool(np.max(poles.real) < 0)",
       "    stable = bool(np.max(poles.real) < 1e3)", "an unstable closed loop is called stable",
-      ["tests/test_designs.py", "tests/test_synthesis.py"]),
+      [IND, "tests/test_designs.py", "tests/test_synthesis.py"]),
     # ---- plant ------------------------------------------------------------------------------
     M("plant-damping-sign", "codegen/plant.py", "        [ks / mu, cs / mu, -ku / mu, -cs / mu],",
       "        [ks / mu, cs / mu, -ku / mu, cs / mu],", "unsprung-mass damping sign", ["tests/test_plant.py"]),
@@ -146,7 +146,7 @@ MUTANTS: list[Mutant] = [
       "ISO 2631-1 W_k upward-step frequency", ["tests/test_energy.py"]),
     M("rms-uses-weighted", "codegen/energy.py", "        \"rms_body_acc\": _rms(t, acc),",
       "        \"rms_body_acc\": _rms(t, acc_wk),", "unweighted RMS reported as the weighted one",
-      ["tests/test_energy.py", "tests/test_simulate.py"]),
+      [IND, "tests/test_energy.py", "tests/test_simulate.py"]),
     # ---- road -------------------------------------------------------------------------------
     M("iso-psd-exponent", "codegen/road.py", "    G[1:] = gd0 * (ISO_N0 / np.maximum(n[1:], ISO_N_MIN)) ** 2",
       "    G[1:] = gd0 * (ISO_N0 / np.maximum(n[1:], ISO_N_MIN)) ** 1.5", "ISO 8608 PSD slope w = 1.5 instead of 2",

@@ -453,3 +453,36 @@ def test_fixed_step_accepts_exactly_the_integer_limit(tmp_path, prm):
     for e, se, sb in rows:
         assert not se & 2, (e, se)
         assert sb & 2, (e, sb)
+
+
+def test_destabilizing_controller_is_refused_as_unstable(prm, s1):
+    """Mutant: the closed-loop stability test of the verification disabled (synthesis/verify.py).
+    A controller made here to destabilize the loop (the S1 controller with its feedback sign
+    reversed and x 50: the closed-loop matrix, formed here with python-control, has an eigenvalue in
+    the right half plane) must be refused as unstable, one VerificationError, not a crash."""
+    from codegen.synthesis import StateSpace
+    k = s1.controller
+    bad = StateSpace(A=k.A, B=k.B, C=-50 * k.C, D=-50 * k.D)
+    p = plant(prm, "S1")
+    G = control.ss(p.A, p.B2, p.Cy, np.zeros((2, 1)))
+    cl = control.feedback(G, control.ss(bad.A, bad.B, bad.C, bad.D), sign=+1)
+    assert np.max(np.linalg.eigvals(np.asarray(cl.A)).real) > 0
+    with pytest.raises(VerificationError, match="unstable"):
+        from_controller(prm, "S1", "paper", bad, 1e6, "test: destabilizing controller")
+
+
+def test_rms_body_acceleration_recomputed_from_the_series(prm):
+    """Mutant: rms_body_acc computed from the W_k-weighted signal. RMS over time of the body
+    acceleration ddxs = (-ks (xs - xu) - cs (dxs - dxu) + u) / ms, written here from the quarter-car
+    equations (paper eq. 1) and the series, by the trapezoid rule (rel 1e-3: the sample step is 1e-4 s
+    against a ~1.5 Hz body mode; the W_k-weighted RMS differs by tens of %)."""
+    r = simulate.run(prm, "S1", road.bump(prm))
+    m = energy.metrics(r, prm)
+    v = prm.vehicle
+    x = r.states
+    acc = (-v.ks * x[:, 0] - v.cs * (x[:, 1] - x[:, 3]) + prm.motor.phi * r.current) / v.ms
+    T = r.t[-1] - r.t[0]
+    rms = math.sqrt(float(np.trapezoid(acc * acc, r.t)) / T)
+    assert m["rms_body_acc"] == pytest.approx(rms, rel=1e-3)
+    assert m["peak_body_acc"] == pytest.approx(float(np.max(np.abs(acc))), rel=1e-9)
+    assert abs(m["rms_body_acc_wk"] / rms - 1) > 10 * 1e-3       # the check tells the two apart
