@@ -486,3 +486,17 @@ def test_rms_body_acceleration_recomputed_from_the_series(prm):
     assert m["rms_body_acc"] == pytest.approx(rms, rel=1e-3)
     assert m["peak_body_acc"] == pytest.approx(float(np.max(np.abs(acc))), rel=1e-9)
     assert abs(m["rms_body_acc_wk"] / rms - 1) > 10 * 1e-3       # the check tells the two apart
+
+
+@pytest.mark.parametrize("precision", ["fixed16", "fixed32"])
+def test_integral_range_lets_the_integrator_command_any_voltage(dd, precision):
+    """Mutant: the integral-state range made too small. U_unsat = -k1 i_meas - k2 sigma: for every
+    measured current in the plausibility range the integrator alone must be able to command any
+    voltage of the supply, i.e. |k2| sigma_max >= U_max + |k1| I_range (hand derivation; k1, k2 the
+    discrete gains, sigma_max the plan's integer clamp converted with its Q format). Otherwise a
+    steady current against back-EMF is clamped short of its reference."""
+    p = fp.plan_fixed(dd, precision)
+    k1, k2 = (float(k) for k in dd.current_loop.Kd)
+    sigma_max = p.sigma_max_q * 2.0 ** -p.signals["sigma"].frac
+    need = dd.current_loop.u_max + abs(k1) * p.ranges.current
+    assert abs(k2) * sigma_max >= need, (abs(k2) * sigma_max, need)
