@@ -177,7 +177,7 @@ MUTANTS: list[Mutant] = [
     M("sigma-bound-small", "codegen/fixedpoint/plan.py",
       "    sigma_bound = (u_max + abs(k1) * ranges.current) / abs(k2) * 1.25",
       "    sigma_bound = (u_max + abs(k1) * ranges.current) / abs(k2) * 0.25",
-      "integral-state range too small to reach the supply voltage", ["tests/test_fixedpoint.py", IND]),
+      "integral-state range too small to reach the supply voltage", [IND, "tests/test_fixedpoint.py"]),
     # ---- C templates ------------------------------------------------------------------------
     M("upper-range-exclusive", "templates/upper.c.j2",
       "    if (stroke_mag > STROKE_RANGE_BITS || velocity_mag > VEL_RANGE_BITS) {",
@@ -210,7 +210,7 @@ MUTANTS: list[Mutant] = [
       ["sil_tests/test_can_frames.py", "tests/test_can_dbc.py"]),
     M("e2e-max-delta", "codegen/canbus/e2e.py", "        return OK if delta <= self.max_delta else JUMP",
       "        return OK if delta < self.max_delta else JUMP", "a counter jump of exactly max_delta rejected",
-      ["sil_tests/test_can_frames.py", "sil_tests/test_can_node_logic.py"]),
+      [IND, "sil_tests/test_can_frames.py", "sil_tests/test_can_node_logic.py"]),
     M("e2e-counter-nibble", "codegen/canbus/e2e.py", "    b[1] = (b[1] & 0xF0) | counter",
       "    b[1] = (b[1] & 0x0F) | counter", "counter write clobbers the high nibble's signal",
       ["sil_tests/test_can_frames.py", "sil_tests/test_can_node_logic.py"]),

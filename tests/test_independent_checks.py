@@ -500,3 +500,17 @@ def test_integral_range_lets_the_integrator_command_any_voltage(dd, precision):
     sigma_max = p.sigma_max_q * 2.0 ** -p.signals["sigma"].frac
     need = dd.current_loop.u_max + abs(k1) * p.ranges.current
     assert abs(k2) * sigma_max >= need, (abs(k2) * sigma_max, need)
+
+
+def test_e2e_counter_jump_of_exactly_max_delta_is_accepted():
+    """Mutant: the alive-counter check made exclusive (canbus/e2e.py). AUTOSAR E2E profile 1
+    (E2E_P01Check): a counter difference 1 <= delta <= MaxDeltaCounter is OK, delta = 0 repeated,
+    delta > MaxDeltaCounter a jump; differences taken mod 15 (counter 0..14), written here."""
+    from codegen.canbus import e2e
+    for max_delta in (1, 3, 5):
+        for last in (0, 7, 13, 14):
+            for delta in range(0, 15):
+                cc = e2e.CounterCheck(max_delta=max_delta)
+                assert cc.check(last) == e2e.INITIAL
+                want = e2e.REPEATED if delta == 0 else e2e.OK if delta <= max_delta else e2e.JUMP
+                assert cc.check((last + delta) % 15) == want, (max_delta, last, delta)
