@@ -228,7 +228,7 @@ MUTANTS: list[Mutant] = [
       ["tests/test_fsutil.py"]),
     M("tree-no-restore", "codegen/fsutil.py", "            except BaseException:\n                os.replace(old, out)",
       "            except BaseException:\n                pass", "a failed tree swap loses the old tree",
-      ["tests/test_fsutil.py"]),
+      [IND, "tests/test_fsutil.py"]),
 ]
 
 # Why a survivor survives, once known (an equivalent mutant, or the test added for it).

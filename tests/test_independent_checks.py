@@ -514,3 +514,26 @@ def test_e2e_counter_jump_of_exactly_max_delta_is_accepted():
                 assert cc.check(last) == e2e.INITIAL
                 want = e2e.REPEATED if delta == 0 else e2e.OK if delta <= max_delta else e2e.JUMP
                 assert cc.check((last + delta) % 15) == want, (max_delta, last, delta)
+
+
+def test_failed_swap_of_a_tree_restores_the_old_tree(tmp_path, monkeypatch):
+    """Mutant: the restore of the old tree after a failed swap removed (fsutil.py). The new tree is
+    complete but the rename putting it in place fails (os.replace raising for the ".new." folder,
+    as a full disk or a crash would): the folder must hold the old files again, nothing else."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_text("old manifest")
+    (out / "a.c").write_text("old a")
+    real = os.replace
+
+    def flaky(src, dst, *a, **k):
+        if ".new." in os.path.basename(str(src)):
+            raise OSError("simulated failure of the swap")
+        return real(src, dst, *a, **k)
+    monkeypatch.setattr(fsutil.os, "replace", flaky)
+    from codegen.errors import ConfigError
+    with pytest.raises(ConfigError, match="simulated failure"):     # one-line error naming --out
+        fsutil.atomic_write_tree(out, {"manifest.json": b"new manifest", "b.c": b"new b"})
+    assert sorted(p.name for p in out.iterdir()) == ["a.c", "manifest.json"]
+    assert (out / "manifest.json").read_text() == "old manifest" and (out / "a.c").read_text() == "old a"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]        # no temporary folders left
