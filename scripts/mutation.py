@@ -232,6 +232,12 @@ MUTANTS: list[Mutant] = [
 ]
 
 # Why a survivor survives, once known (an equivalent mutant, or the test added for it).
+# Survivors of the first pass (2026-12-15), each killed since by the test named:
+#   stability-unchecked   tests/test_independent_checks.py::test_destabilizing_controller_is_refused_as_unstable
+#   rms-uses-weighted     tests/test_independent_checks.py::test_rms_body_acceleration_recomputed_from_the_series
+#   sigma-bound-small     tests/test_independent_checks.py::test_integral_range_lets_the_integrator_command_any_voltage
+#   e2e-max-delta         tests/test_independent_checks.py::test_e2e_counter_jump_of_exactly_max_delta_is_accepted
+#   tree-no-restore       tests/test_independent_checks.py::test_failed_swap_of_a_tree_restores_the_old_tree
 SURVIVOR_REASONS: dict[str, str] = {}
 
 IGNORE = shutil.ignore_patterns(".git", "__pycache__", "*.pyc", ".pytest_cache", "build", "*.egg-info",
