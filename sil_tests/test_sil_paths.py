@@ -65,7 +65,7 @@ def test_anti_windup_back_calculation():
     dd = emission("S1", "double").discrete
     cl = dd.current_loop
     lo = library("S1", "double", "gcc").lower()
-    k1, k2, umax = cl.Kd[0], cl.Kd[1], cl.u_max
+    k2, umax = cl.Kd[1], cl.u_max
     # the back-calculation gain derived here, not read from the design: kaw = 1 / (k2 Tt) with the
     # tracking time Tt = 1 / (tracking_gain wn), wn = 2 pi bandwidth_hz (Astrom & Hagglund,
     # "Advanced PID control", 2006, sect. 3.5)

@@ -139,7 +139,7 @@ def test_cli_worst_case_table_of_the_default_s1(tmp_path):
     prm = P.load(cfg)
     d = design_for(prm, "S1", "paper")
     # H-infinity at the worst point again, from verify's closed loop with the phi-scaled plant
-    from codegen.synthesis.verify import closed_loop, hinf_norm
+    from codegen.synthesis.verify import closed_loop
     w = next(w for w in obj["worst"] if w["metric"] == "hinf_norm")
     cl = closed_loop(R.plant_at(prm, R.at_point(prm, w["point"]), "S1"), d.controller)
     G = control.ss(cl.A, cl.B, cl.Cz, cl.Dz)

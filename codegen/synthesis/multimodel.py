@@ -27,7 +27,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
-from ..params import Params, PoleRegion
+from ..params import Params
 from .lmi import _OK, LmiSolution, ScaledPlant, _Problem, scale_plant, scaling_for
 
 
@@ -140,7 +140,6 @@ def synthesize_robust(params: Params, scheme: str, mode: str | None = None):
 
     Raises InfeasibleDesign when the multi-model LMIs have no solution.
     """
-    from dataclasses import replace as _replace
 
     from ..current_loop import design_current_loop
     from ..errors import InfeasibleDesign
