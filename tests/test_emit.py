@@ -40,7 +40,8 @@ def test_same_inputs_give_identical_bytes(tmp_path):
                            capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr[-2000:]
         trees.append({p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()})
-    assert trees[0] == trees[1] == a.files
+    from codegen.fsutil import STAMP, stamp_bytes
+    assert trees[0] == trees[1] == {**a.files, STAMP: stamp_bytes("emit")}  # + the ownership stamp
     assert not any(b"2026" in v or b"time" in v.lower() for k, v in a.files.items() if k.endswith((".c", ".h")))
 
 

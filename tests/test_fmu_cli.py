@@ -17,7 +17,7 @@ def test_fmu_json_reports_what_it_wrote(tmp_path):
     out = tmp_path / "fmu"
     obj = run_json("fmu", "--scheme", "S2", "--precision", "double", "--out", str(out))
     files = assert_written(obj, out)
-    assert set(files) == {"regen_s2_double.fmu", "manifest.json"}
+    assert set(files) == {"regen_s2_double.fmu", "manifest.json", ".gen-controller-output"}  # + stamp
     assert obj["command"] == "fmu" and obj["model_identifier"] == "regen_s2_double"
     assert obj["params_sha256"] == P.load(None).digest()
     assert obj["step_size_s"] == 1.0 / P.load(None).sampling.rate_lower
@@ -59,5 +59,5 @@ def test_out_on_a_file_or_a_foreign_folder_is_refused_untouched(tmp_path):
     d.mkdir()
     (d / "notes.txt").write_text("mine")
     r = cli("fmu", "--scheme", "S1", "--out", str(d))
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not an output of gen-controller" in r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not written by gen-controller" in r.stderr
     assert [p.name for p in d.iterdir()] == ["notes.txt"]

@@ -518,22 +518,23 @@ def test_e2e_counter_jump_of_exactly_max_delta_is_accepted():
 
 def test_failed_swap_of_a_tree_restores_the_old_tree(tmp_path, monkeypatch):
     """Mutant: the restore of the old tree after a failed swap removed (fsutil.py). The new tree is
-    complete but the rename putting it in place fails (os.replace raising for the ".new." folder,
+    complete but the rename putting it in place fails (os.rename raising for the ".new." folder,
     as a full disk or a crash would): the folder must hold the old files again, nothing else."""
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "manifest.json").write_text("old manifest")
-    (out / "a.c").write_text("old a")
-    real = os.replace
+    fsutil.atomic_write_tree(out, {"manifest.json": b"old manifest", "a.c": b"old a"})  # ours: stamped
+    # the two-rename swap (the fallback where renameat2's exchange is missing) is the path with a
+    # restore step; the exchange itself has no instant without the old tree
+    monkeypatch.setenv("_GEN_CONTROLLER_NO_EXCHANGE", "1")
+    real = os.rename
 
     def flaky(src, dst, *a, **k):
         if ".new." in os.path.basename(str(src)):
             raise OSError("simulated failure of the swap")
         return real(src, dst, *a, **k)
-    monkeypatch.setattr(fsutil.os, "replace", flaky)
+    monkeypatch.setattr(fsutil.os, "rename", flaky)
     from codegen.errors import ConfigError
     with pytest.raises(ConfigError, match="simulated failure"):     # one-line error naming --out
         fsutil.atomic_write_tree(out, {"manifest.json": b"new manifest", "b.c": b"new b"})
-    assert sorted(p.name for p in out.iterdir()) == ["a.c", "manifest.json"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(["a.c", "manifest.json", fsutil.STAMP])
     assert (out / "manifest.json").read_text() == "old manifest" and (out / "a.c").read_text() == "old a"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]        # no temporary folders left
