@@ -75,12 +75,18 @@ def vertices(params: Params) -> list[dict[str, float]]:
     return [dict(zip(names, combo)) for combo in itertools.product(*((b[n][1], b[n][2]) for n in names))]
 
 
+MAX_GRID_POINTS = 20_000   # about an hour of evaluation on two cores; a cluster campaign beyond that
+
+
 def grid(params: Params, n: int) -> list[dict[str, float]]:
     """The n^m points of a regular grid over the box (n >= 2 includes the vertices)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 2:
         raise ConfigError("--grid", n, "allowed an integer >= 2 (points per parameter)")
     b = box(params)
     names = list(b)
+    if n ** len(names) > MAX_GRID_POINTS:  # each point is a closed-loop analysis and a simulation
+        raise ConfigError("--grid", n, f"allowed at most {MAX_GRID_POINTS} points in all ({n}^{len(names)} "
+                                       f"= {n ** len(names)} for the {len(names)} parameters of [robust])")
     axes = [np.linspace(b[k][1], b[k][2], n) for k in names]
     return [dict(zip(names, map(float, combo))) for combo in itertools.product(*axes)]
 

@@ -2,7 +2,7 @@
 exactly one line on stderr naming the field or option, no traceback, and nothing lost: the user's
 files and the previous output are byte-identical afterwards and no temporary is left behind.
 
-``CASES`` holds 103 distinct cases (config content and paths, output folders, --csv/--save/--design
+``CASES`` holds 104 distinct cases (config content and paths, output folders, --csv/--save/--design
 paths, run size and options). The defects of issue 12 that this suite owns (1-9, 13-19; 11 and 14 are
 also covered by cases) each have a test named ``test_defect_<n>_...`` that reproduces it; signals
 are delivered at controlled points with the writer's test hook (``_GEN_CONTROLLER_PAUSE=step:FILE``:
@@ -294,6 +294,8 @@ CASES = [
     ("save-name-too-long", ["synth", "--scheme", "S1", "--save", LONG_NAME], None, "--save", None),
     ("save-dev-null", ["synth", "--scheme", "S1", "--save", "/dev/null"], None, "--save", None),
     ("save-symlink", ["synth", "--scheme", "S1", "--save", "lk"], _link("lk", "precious.txt"), "--save", None),
+    # ---- robustness analysis: a grid of 100000^6 points must be refused, not started ----------
+    ("robust-grid-huge", ["robust", "--scheme", "S1", "--mode", "paper", "--grid", "100000"], None, "--grid", None),
 ]
 
 

@@ -62,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         from .. import robust as R
         if not R.box(prm):
             raise ConfigError("robust", "{}", "the box is empty: list at least one parameter with lo < hi")
+        if args.grid is not None:
+            R.grid(prm, args.grid)  # refuses a grid too large to evaluate before any design work
     with run.phase("design"):
         if args.design:
             from ..designs import load_design
