@@ -104,6 +104,22 @@ def plant(params: Params, scheme: str) -> Plant:
                  Dy=np.zeros((2, 1)), z_names=tuple(names))
 
 
+def voltage_output(params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Cv, Dv, Ev) of the winding voltage U = Cv x + Dv u + Ev du/dt (V), u the force (N).
+
+    U = R I + L dI/dt + phi v with I = u / phi and v = dxs - dxu (eq. 4 with an ideal current
+    loop). The inductive term Ev du/dt = (L / phi) du/dt is large for the default motor (0.3 H:
+    5 A at 10 Hz needs about 94 V) and is not affine in the controller variables of the LMI
+    change of variables unless du/dt is made a plant input (an integrator at the plant input).
+    Shapes: Cv (1, 4) in V per state unit, Dv (1, 1) in V/N, Ev (1, 1) in V s/N.
+    """
+    m = params.motor
+    Cv = np.array([[0.0, m.phi, 0.0, -m.phi]])
+    Dv = np.array([[m.resistance / m.phi]])
+    Ev = np.array([[m.inductance / m.phi]])
+    return Cv, Dv, Ev
+
+
 def motor_model(params: Params) -> tuple[float, float, float]:
     """(a, b1, b2) of eq. (13): dI/dt = a I + b1 U + b2 v, a = -R/L, b1 = 1/L, b2 = -phi/L."""
     m = params.motor
