@@ -110,6 +110,19 @@ class PoleRegion:
     min_decay: float = field(default=0.0, metadata=_num(0.0, 1e4, "1/s", doc="Re(s) < -alpha (0: off)"))
     max_angle_deg: float = field(default=0.0, metadata=_num(
         0.0, 89.9, "deg", doc="damping sector |arg(-s)| < theta (0: off)"))
+    min_damping_ratio: float = field(default=0.05, metadata=_num(
+        0.0, 0.99, "-", doc="every closed-loop pole has damping ratio >= zeta: the sector "
+                            "|arg(-s)| < acos(zeta) (0: off; with max_angle_deg the narrower "
+                            "sector is used)"))
+
+    @property
+    def sector_angle_deg(self) -> float:
+        """Half-angle (deg) of the sector LMI actually imposed: the narrower of max_angle_deg and
+        acos(min_damping_ratio); 0 when neither is set."""
+        angles = [a for a in (self.max_angle_deg,
+                              math.degrees(math.acos(self.min_damping_ratio)) if self.min_damping_ratio > 0 else 0.0)
+                  if a > 0]
+        return min(angles) if angles else 0.0
 
 
 @dataclass(frozen=True)

@@ -94,12 +94,21 @@ class Design:
             "guarantee": self.guarantee, "notes": list(self.notes),
             "pole_region": {"disk_radius": self.params.design.pole_region.disk_radius,
                             "min_decay": self.params.design.pole_region.min_decay,
-                            "max_angle_deg": self.params.design.pole_region.max_angle_deg},
+                            "max_angle_deg": self.params.design.pole_region.max_angle_deg,
+                            "min_damping_ratio": self.params.design.pole_region.min_damping_ratio},
+            "min_damping_ratio": min_damping_ratio(v.closed_loop_poles),
             "params_sha256": self.params.digest(),
         }
         if self.envelope is not None:
             d["envelope"] = self.envelope.as_dict()
         return d
+
+
+def min_damping_ratio(poles: np.ndarray) -> float:
+    """Smallest damping ratio -Re(s)/|s| over continuous-time poles (1 for a real stable pole;
+    negative when a pole is unstable)."""
+    poles = np.asarray(poles, complex)
+    return float(np.min(-poles.real / np.abs(poles))) if poles.size else 1.0
 
 
 def _solver_info(sol: LmiSolution) -> dict:
@@ -152,10 +161,13 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
     rho = params.rho
     env = None
     notes = [MODE_GUARANTEES[mode]]
-    if ds.pole_region.disk_radius > 0 or ds.pole_region.min_decay > 0 or ds.pole_region.max_angle_deg > 0:
+    pr = ds.pole_region
+    if pr.disk_radius > 0 or pr.min_decay > 0 or pr.sector_angle_deg > 0:
         notes.append("closed-loop pole region imposed (design.pole_region): disk r = "
-                     f"{ds.pole_region.disk_radius:.1f} rad/s, decay {ds.pole_region.min_decay:g} 1/s, "
-                     f"sector {ds.pole_region.max_angle_deg:g} deg; it makes the design unique "
+                     f"{pr.disk_radius:.1f} rad/s, decay {pr.min_decay:g} 1/s, "
+                     f"sector {pr.sector_angle_deg:.4g} deg (damping ratio >= "
+                     f"{math.cos(math.radians(pr.sector_angle_deg)) if pr.sector_angle_deg > 0 else 0.0:.3g}, "
+                     "docs/design-notes.md#min-damping); it makes the design unique "
                      "where the unconstrained optimum is degenerate (docs/design-notes.md#invariant-point) and keeps it samplable")
     if design_envelope:
         if mode != "rigorous":
@@ -204,6 +216,13 @@ def _verified(params: Params, scheme: str, mode: str, p: Plant, ctrl: StateSpace
     if ver.hinf_norm > gamma * (1 + ds.hinf_tolerance):
         raise VerificationError(f"{scheme} {mode}: verified H-infinity norm {ver.hinf_norm:.6g} exceeds "
                                 f"gamma = {gamma:.6g} by more than {ds.hinf_tolerance:.1%}")
+    zeta_req = math.cos(math.radians(ds.pole_region.sector_angle_deg)) if ds.pole_region.sector_angle_deg > 0 else 0.0
+    zeta = min_damping_ratio(ver.closed_loop_poles)
+    # the sector LMI holds with margin design.lmi_margin; 1e-3 relative covers the solver's 1e-9
+    # feasibility tolerance mapped through the pole sensitivity of a near-defective closed loop
+    if zeta_req > 0 and zeta < zeta_req * (1 - 1e-3):
+        raise VerificationError(f"{scheme} {mode}: verified closed-loop damping ratio {zeta:.4g} is below "
+                                f"design.pole_region.min_damping_ratio = {zeta_req:.4g}")
     if mode == "rigorous" and np.max(ver.peak_bounds) > 1 + 1e-6:
         raise VerificationError(f"{scheme} rigorous: verified peak bound {np.max(ver.peak_bounds):.6g} "
                                 f"exceeds 1 at rho = {rho:.4g}")

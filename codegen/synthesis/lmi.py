@@ -173,15 +173,16 @@ class _Problem:
                                                 [ri, si, cp.reshape(c, (1, 1), order="F")]]))
 
     def region(self, reg: PoleRegion) -> None:
-        """D-region LMIs (radius in rad/s, decay rate in 1/s, sector half-angle in degrees)."""
+        """D-region LMIs (radius in rad/s, decay rate in 1/s, sector half-angle in degrees from
+        max_angle_deg or min_damping_ratio)."""
         MA, MP = self._MA_MP()
         if reg.disk_radius > 0:
             r = reg.disk_radius  # divided out: entries O(1) instead of O(r)
             self.add_psd("disk", cp.bmat([[MP, MA / r], [MA.T / r, MP]]))
         if reg.min_decay > 0:
             self.add_psd("decay", -(MA + MA.T + 2 * reg.min_decay * MP))
-        if reg.max_angle_deg > 0:
-            th = math.radians(reg.max_angle_deg)
+        if reg.sector_angle_deg > 0:  # min damping ratio zeta = cos(theta) (Chilali-Gahinet sector)
+            th = math.radians(reg.sector_angle_deg)
             s, c = math.sin(th), math.cos(th)
             self.add_psd("sector", -cp.bmat([[s * (MA + MA.T), c * (MA - MA.T)],
                                               [c * (MA.T - MA), s * (MA + MA.T)]]))

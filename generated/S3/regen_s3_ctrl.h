@@ -5,9 +5,9 @@
  * Design    : scheme S3, mode paper, gamma 17.4611 (verified continuous
  *             H-infinity norm 17.4611, sampled 17.4528, degradation -0.047%)
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
- * Realization: modal, cond(T) 4.02; sampled closed loop max |z| = 0.997999
+ * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8ecdeebbecabc0e6ef4e2e5f8bd8ef5309a516668596a0948b75ac72e947ebd8
+ * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <

@@ -5,9 +5,9 @@
  * Design    : scheme S3, mode paper, gamma 17.4611 (verified continuous
  *             H-infinity norm 17.4611, sampled 17.4528, degradation -0.047%)
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
- * Realization: modal, cond(T) 4.02; sampled closed loop max |z| = 0.997999
+ * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8ecdeebbecabc0e6ef4e2e5f8bd8ef5309a516668596a0948b75ac72e947ebd8
+ * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -31,10 +31,7 @@
  * y = [stroke (m), body velocity (m/s)]; CD and DD are the force row of the design divided by
  * phi = 90 N/A at generation, so the step gives i_ref (A) without a division. It is limited to
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
- * realization are not computed, except the zero couplings between the real-pole
- * states x0 and x1: multiplied like a 2x2 block, they give
- * every row the same shape, so the compiler computes the rows in one SIMD register (fewer
- * instructions; the added products are exactly zero).
+ * realization are not computed.
  */
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
@@ -79,19 +76,19 @@ void regen_s3_upper_reset(regen_s3_upper_instance *s)
 regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stroke, regen_s3_real body_velocity)
 {
     static const regen_s3_real AD[4][4] = {
-        { 0.406676471f, 0.0f, 0.0f, 0.0f },
-        { 0.0f, 0.946621954f, 0.0f, 0.0f },
-        { 0.0f, 0.0f, 0.97893846f, 0.0585974902f },
-        { 0.0f, 0.0f, -0.0585974902f, 0.97893846f }
+        { 0.828825414f, 0.0f, 0.0f, 0.0f },
+        { 0.0f, 0.960762143f, 0.0562433265f, 0.0f },
+        { 0.0f, -0.0562433265f, 0.960762143f, 0.0f },
+        { 0.0f, 0.0f, 0.0f, 0.981702089f }
     };
     static const regen_s3_real BD[4][2] = {
-        { -17.1326599f, -0.349161386f },
-        { -2.04506946f, -2.15838909f },
-        { -13.6620913f, -0.0202322975f },
-        { 5.85542822f, 0.199404851f }
+        { -28.1684666f, -1.01570022f },
+        { -11.2973747f, 0.10257031f },
+        { -29.9586315f, -0.204900593f },
+        { 18.2578468f, -0.60947454f }
     };
-    static const regen_s3_real CD[4] = { 0.0361105278f, 0.119965605f, 0.0286751147f, 0.0f };
-    static const regen_s3_real DD[2] = { 10.8661709f, 0.0551646426f };
+    static const regen_s3_real CD[4] = { 0.0754442066f, 0.0583269522f, 0.0f, 0.046904441f };
+    static const regen_s3_real DD[2] = { 11.7194643f, -0.920309603f };
     const regen_s3_real x0 = s->xi[0];
     const regen_s3_real x1 = s->xi[1];
     const regen_s3_real x2 = s->xi[2];
@@ -111,11 +108,11 @@ regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stro
         s->faults |= s->status;
         i_ref = 0.0f;
     } else {
-        i_ref = (CD[0] * x0) + (CD[1] * x1) + (CD[2] * x2) + (DD[0] * stroke) + (DD[1] * body_velocity);
-        s->xi[0] = (BD[0][0] * stroke) + (BD[0][1] * body_velocity) + (AD[0][0] * x0) + (AD[0][1] * x1);
-        s->xi[1] = (BD[1][0] * stroke) + (BD[1][1] * body_velocity) + (AD[1][0] * x0) + (AD[1][1] * x1);
-        s->xi[2] = (BD[2][0] * stroke) + (BD[2][1] * body_velocity) + (AD[2][2] * x2) + (AD[2][3] * x3);
-        s->xi[3] = (BD[3][0] * stroke) + (BD[3][1] * body_velocity) + (AD[3][2] * x2) + (AD[3][3] * x3);
+        i_ref = (CD[0] * x0) + (CD[1] * x1) + (CD[3] * x3) + (DD[0] * stroke) + (DD[1] * body_velocity);
+        s->xi[0] = (BD[0][0] * stroke) + (BD[0][1] * body_velocity) + (AD[0][0] * x0);
+        s->xi[1] = (BD[1][0] * stroke) + (BD[1][1] * body_velocity) + (AD[1][1] * x1) + (AD[1][2] * x2);
+        s->xi[2] = (BD[2][0] * stroke) + (BD[2][1] * body_velocity) + (AD[2][1] * x1) + (AD[2][2] * x2);
+        s->xi[3] = (BD[3][0] * stroke) + (BD[3][1] * body_velocity) + (AD[3][3] * x3);
 
         s->status = 0u;
         /* one comparison of the magnitude on the common (unsaturated) path */
