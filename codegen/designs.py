@@ -70,6 +70,8 @@ def synthesis_inputs(params) -> dict:
     without ``design.mode`` (only the default choice of mode; the file records its own ``mode``)."""
     out = {name: asdict(getattr(params, name)) for name in SYNTHESIS_SECTIONS}
     out["design"].pop("mode", None)
+    if not out["design"].get("supply", {}).get("enabled", True):
+        out["design"].pop("supply")  # off: it does not enter the synthesis (digests stay as before)
     return out
 
 

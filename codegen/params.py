@@ -126,6 +126,30 @@ class PoleRegion:
 
 
 @dataclass(frozen=True)
+class Supply:
+    """Supply-aware design (docs/design-notes.md#supply-aware-design): the RMS winding voltage on a
+    design road as a further LMI constraint, in every mode. Off by default (the packaged designs
+    are made without it)."""
+
+    enabled: bool = field(default=False, metadata=_bool(
+        "add the voltage constraint (also --supply-aware on synth, emit, simulate, report)"))
+    voltage_margin: float = field(default=0.1, metadata=_num(
+        0.0, 0.9, "-", doc="fraction of motor.supply_voltage kept for the current loop: the design "
+                           "limit is (1 - margin) x supply"))
+    target_saturation: float = field(default=0.1, metadata=_num(
+        0.0, 0.5, "-", lo_open=True, doc="fraction of time |U| may exceed the design limit on the "
+                                         "design road (Gaussian U: RMS <= limit / k, P(|N| > k) = target)"))
+    force_saturation: float = field(default=0.15, metadata=_num(
+        0.0, 0.5, "-", lo_open=True, doc="fraction of time |u| may exceed limits.umax on the design "
+                                         "road (the i_ref clamp; beyond it the voltage cannot be "
+                                         "shaped): RMS force <= umax / k, P(|N| > k) = this"))
+    iso_class: str = field(default="E", metadata=_choice(
+        *"ABCDEFGH", doc="ISO 8608 class of the design road (white road velocity)"))
+    speed_kmh: float = field(default=60.0, metadata=_num(
+        0.1, 300.0, "km/h", lo_open=True, doc="speed on the design road"))
+
+
+@dataclass(frozen=True)
 class DesignSettings:
     """Settings of the upper-layer LMI synthesis."""
 
@@ -142,6 +166,7 @@ class DesignSettings:
         0.1, 1.0, "-", lo_open=False, doc="fraction of rho_max used by --design-envelope"))
     hinf_tolerance: float = field(default=1e-3, metadata=_num(0.0, 0.1, "-"))
     pole_region: PoleRegion = field(default_factory=PoleRegion)
+    supply: Supply = field(default_factory=Supply)
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,9 @@ class Design:
     split_condition: float
     envelope: Envelope | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    supply: dict | None = None
+    """Supply-aware designs: the verified voltage/force statistics on the design road
+    (:func:`codegen.synthesis.supply.check_supply`); None otherwise."""
 
     @property
     def plant(self) -> Plant:
@@ -101,7 +104,21 @@ class Design:
         }
         if self.envelope is not None:
             d["envelope"] = self.envelope.as_dict()
+        d.update(_supply_json(self))
         return d
+
+
+def _supply_json(d: "Design") -> dict:
+    """controller_order, supply_aware and the predicted voltage on the design road (every design:
+    the closed-loop covariance, ideal current loop, Gaussian; docs/design-notes.md#supply-aware-design)."""
+    from .supply import voltage_statistics
+
+    out: dict = {"controller_order": int(d.controller.A.shape[0]), "supply_aware": d.supply is not None}
+    if d.supply is not None:
+        out.update(d.supply)
+    elif d.verification.stable:
+        out.update(voltage_statistics(d.params, d.plant, d.controller).as_dict())
+    return out
 
 
 def min_damping_ratio(poles: np.ndarray) -> float:
@@ -176,6 +193,8 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         rho = ds.envelope_margin * env.rho_max
         notes.append(f"designed at the guaranteed envelope: rho = {ds.envelope_margin:g} x rho_max "
                      f"= {rho:.6g} m^2/s (bump height {params.bump.height * math.sqrt(rho / params.rho_bump):.4f} m)")
+    if ds.supply.enabled:
+        return _synthesize_supply(params, scheme, mode, p, rho, env, notes)
     sol, status = solve_design(sp, mode=mode, rho=rho, peak_form=ds.peak_form, region=ds.pole_region,
                                solver=ds.solver, margin=ds.lmi_margin, tie_break=ds.tie_break)
     if sol is None:
@@ -203,6 +222,41 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
     return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(sol.gamma), controller=ctrl,
                   verification=ver, current_loop=design_current_loop(params),
                   solver=_solver_info(sol), split_condition=cond, envelope=env, notes=tuple(notes))
+
+
+def _synthesize_supply(params: Params, scheme: str, mode: str, p: Plant, rho: float,
+                       env: Envelope | None, notes: list) -> Design:
+    """The supply-aware design (docs/design-notes.md#supply-aware-design): the mode's LMIs on the
+    integrator-augmented plant plus the RMS voltage and force LMIs, verified from the final
+    controller's closed loop (the mode's checks and the covariance of U)."""
+    from .supply import check_supply, solve_supply_design, target
+
+    tg = target(params)
+    sup, status = solve_supply_design(params, p, mode=mode, rho=rho)
+    if sup is None:
+        s = params.design.supply
+        result = {"scheme": scheme, "mode": mode, "feasible": False, "rho": rho, "supply_aware": True,
+                  "rms_voltage_bound_V": tg.sigma_max, "rms_force_bound_N": tg.force_sigma_max,
+                  "solver": {"name": params.design.solver, "status": status}}
+        raise InfeasibleDesign(
+            f"{scheme} {mode} supply-aware: LMIs infeasible (solver status {status}) for "
+            f"design.supply.target_saturation = {s.target_saturation:g} (RMS voltage <= {tg.sigma_max:.3g} V) "
+            f"and force_saturation = {s.force_saturation:g} on class {s.iso_class} at {s.speed_kmh:g} km/h; "
+            "relax design.supply", result)
+    sol = sup.lmi
+    label = f"{scheme} {mode} supply-aware"
+    ver = _verified(params, label.split()[0], mode, p, sup.controller, rho, float(sol.gamma), sup.split_condition)
+    supply = check_supply(params, p, sup.controller, label)
+    supply["tau"] = sup.tau
+    notes.append(f"supply-aware (design.supply): RMS voltage <= {tg.sigma_max:.3g} V and RMS force <= "
+                 f"{tg.force_sigma_max:.4g} N on class {tg.iso_class} at {tg.speed_kmh:g} km/h (ideal current "
+                 f"loop), controller order {sup.controller.A.shape[0]} (integrator at the plant input)")
+    solver = {**_solver_info(sol), "tau": sup.tau,
+              "tau_tried": [[t, st, g] for t, st, g in sup.tried]}
+    return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(sol.gamma),
+                  controller=sup.controller, verification=ver, current_loop=design_current_loop(params),
+                  solver=solver, split_condition=sup.split_condition, envelope=env, notes=tuple(notes),
+                  supply=supply)
 
 
 def _verified(params: Params, scheme: str, mode: str, p: Plant, ctrl: StateSpace, rho: float,
@@ -258,11 +312,15 @@ def from_controller(params: Params, scheme: str, mode: str, controller: StateSpa
     p = plant(params, scheme)
     rho = params.rho if rho is None else float(rho)
     ver = _verified(params, scheme, mode, p, controller, rho, float(gamma), float("nan"))
+    supply = None
+    if params.design.supply.enabled:  # the voltage bound is verified again like the others
+        from .supply import check_supply
+        supply = check_supply(params, p, controller, f"{scheme} {mode} supply-aware")
     return Design(params=params, scheme=scheme, mode=mode, rho=rho, gamma=float(gamma), controller=controller,
                   verification=ver, current_loop=design_current_loop(params),
                   solver=solver or {"name": "recorded", "source": source}, split_condition=float("nan"),
                   envelope=envelope,
-                  notes=(MODE_GUARANTEES[mode], f"controller from {source}, verified again"))
+                  notes=(MODE_GUARANTEES[mode], f"controller from {source}, verified again"), supply=supply)
 
 
 @functools.lru_cache(maxsize=64)

@@ -230,11 +230,14 @@ class _Problem:
 
 
 def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, region: PoleRegion,
-                 solver: str, margin: float, tie_break: float) -> tuple[LmiSolution | None, str]:
+                 solver: str, margin: float, tie_break: float,
+                 extra=None) -> tuple[LmiSolution | None, str]:
     """Minimise gamma for one mode. Returns (solution or None when infeasible, status).
 
     Modes: ``hinf`` (bounded-real only), ``rigorous`` (z-block gamma^2, peak corners 1/rho),
     ``paper`` (w-block gamma^2, lumped corner 1), ``printed`` (z-block gamma^2, lumped corner 1).
+    ``extra``: a callable ``extra(pb)`` adding further LMIs to the :class:`_Problem` (e.g. the
+    supply voltage, :func:`codegen.synthesis.supply.add_voltage_rms`).
     """
     pb = _Problem(sp, margin)
     g2 = cp.Variable(name="gamma2", nonneg=True)
@@ -253,6 +256,8 @@ def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, regi
     else:
         raise ConfigError("--mode", mode, "allowed one of paper, rigorous, hinf, printed")
     pb.region(region)
+    if extra is not None:
+        extra(pb)
     status, dt = pb.solve(g2 + tie_break * pb.regularizer(), solver)
     if status not in _OK:
         return None, status

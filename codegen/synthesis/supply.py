@@ -1,0 +1,358 @@
+"""Supply-aware design: the winding voltage as a constraint output of the upper LMI design.
+
+The lower loop needs the winding voltage (docs/design-notes.md#supply-aware-design)
+
+    U = R I + L dI/dt + phi v = Cv x + Dv u + Ev du/dt,   I = u / phi, v = dxs - dxu,
+
+(:func:`codegen.plant.voltage_output`, ideal current loop). ``du/dt`` is not affine in the
+change of variables of the plain plant, so the design is made for the plant *augmented with an
+integrator at its input*: the augmented plant has the states xa = [x; u], the input du/dt and the
+measurements ya = [y; u] (u is the controller's own output, known exactly). On it U is an output
+with a feedthrough from the input, Ua = [Cv, Dv] xa + Ev (du/dt), exactly the structure of the
+peak outputs of :mod:`codegen.synthesis.lmi`. The full-order controller of the augmented plant
+(n + 1 = 5 states) and the integrator together are the final controller from y to u
+(:func:`realize_with_integrator`, order 6, strictly proper). The closed loop from the road to
+z, z4 and U is the same system whichever way it is written, so the H-infinity, peak and region
+LMIs keep their meaning, and U has no feedthrough from the road: its variance on white road
+velocity is finite.
+
+Form: RMS (H2) on the design road, the primary form because the acceptance is about the fraction
+of time in saturation on random roads. The road velocity of an ISO 8608 class at speed V is white
+with the one-sided PSD S1 = (2 pi n0)^2 Gd(n0) V (docs/design-notes.md#road-roughness), i.e. the
+intensity q = S1 / 2 (m^2/s): E[w(t) w(s)] = q delta(t - s). Then var(U) = q c W c' with W the
+closed-loop controllability Gramian. The LMIs (common Lyapunov matrix with the other objectives)
+
+    [[He(MA), b], [b', -1]] < 0  (P^-1 >= W),    [[X, I, R'], [I, Y, S'], [R, S, 1]] > 0
+
+with R, S the voltage row scaled by sqrt(q) / sigma_max, give var(U) < sigma_max^2: a bound,
+conservative because P is shared. sigma_max = (1 - voltage_margin) U_supply / k with k the
+two-sided Gaussian quantile of the target saturation fraction f, P(|N(0, 1)| > k) = f. What is
+exact: the closed-loop covariance (Lyapunov equation, recomputed from the recovered controller by
+:func:`voltage_statistics`); what is assumed: an ideal current loop (U as above) and a Gaussian U
+(the loop is linear and the road Gaussian, so U *is* Gaussian while nothing saturates; saturation
+itself makes the measured fraction differ).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg as sla
+from scipy.special import erfc, erfcinv
+
+from ..params import Params
+from ..plant import Plant, voltage_output
+from ..road import ISO_N0, iso_gd0
+from .lmi import ScaledPlant, Scaling, _Problem
+from .recover import StateSpace
+
+INTEGRATOR_RATE = 100.0
+"""rad/s: the scale of du/dt in the LMI (du/dt in units of umax x 100 1/s) that keeps the
+augmented input column O(1); it changes no norm (only an input scaling)."""
+
+
+def road_intensity(iso_class: str, speed_kmh: float) -> float:
+    """Intensity q (m^2/s) of the white road velocity of an ISO 8608 class at a speed (km/h).
+
+    One-sided PSD S1 = (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz); q = S1 / 2, so that the variance of an
+    output of a stable strictly proper system G driven by it is q ||G||_2^2.
+    """
+    v = speed_kmh / 3.6
+    return 0.5 * (2 * math.pi * ISO_N0) ** 2 * iso_gd0(iso_class) * v
+
+
+def gaussian_quantile(fraction: float) -> float:
+    """k with P(|N(0, 1)| > k) = fraction (two-sided), 0 < fraction < 1."""
+    return float(math.sqrt(2.0) * erfcinv(fraction))
+
+
+def saturation_fraction(limit: float, sigma: float) -> float:
+    """P(|U| > limit) for a zero-mean Gaussian U of standard deviation sigma."""
+    if sigma <= 0:
+        return 0.0
+    return float(erfc(limit / (sigma * math.sqrt(2.0))))
+
+
+@dataclass(frozen=True)
+class SupplyTarget:
+    """What the voltage constraint demands on the design road.
+
+    q : road-velocity intensity (m^2/s); sigma_max : largest RMS voltage allowed (V);
+    limit : the usable voltage (1 - margin) x supply (V); supply : the supply voltage (V).
+    """
+
+    iso_class: str
+    speed_kmh: float
+    q: float
+    sigma_max: float
+    limit: float
+    supply: float
+    target_fraction: float
+    force_sigma_max: float
+    force_fraction: float
+
+
+def target(params: Params) -> SupplyTarget:
+    """The RMS bounds of ``design.supply`` (voltage in V, force in N) on its design road."""
+    s = params.design.supply
+    supply = params.motor.supply_voltage
+    limit = (1.0 - s.voltage_margin) * supply
+    return SupplyTarget(iso_class=s.iso_class, speed_kmh=s.speed_kmh,
+                        q=road_intensity(s.iso_class, s.speed_kmh),
+                        sigma_max=limit / gaussian_quantile(s.target_saturation),
+                        limit=limit, supply=supply, target_fraction=s.target_saturation,
+                        force_sigma_max=params.limits.umax / gaussian_quantile(s.force_saturation),
+                        force_fraction=s.force_saturation)
+
+
+# ---- the augmented plant ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AugmentedPlant:
+    """Plant with an integrator at its input, SI: states [x; u], input du/dt (N/s),
+    measurements [y; u]; ``plant`` keeps the original data for the z, z4 outputs.
+    ``Cv`` (1, n+1) and ``Ev`` (1, 1): the voltage U = Cv xa + Ev du/dt (V)."""
+
+    plant: Plant
+    A: np.ndarray
+    B1: np.ndarray
+    B2: np.ndarray
+    C1: np.ndarray
+    D11: np.ndarray
+    D12: np.ndarray
+    C2: np.ndarray
+    D22: np.ndarray
+    Cy: np.ndarray
+    Cv: np.ndarray
+    Ev: np.ndarray
+
+
+def augment(p: Plant, params: Params) -> AugmentedPlant:
+    n = p.n
+    Cv, Dv, Ev = voltage_output(params)
+    A = np.block([[p.A, p.B2], [np.zeros((1, n)), np.zeros((1, 1))]])
+    B1 = np.vstack([p.B1, np.zeros((1, 1))])
+    B2 = np.vstack([np.zeros((n, 1)), np.ones((1, 1))])
+    Cy = np.block([[p.Cy, p.Dy], [np.zeros((1, n)), np.ones((1, 1))]])
+    return AugmentedPlant(plant=p, A=A, B1=B1, B2=B2, C1=np.hstack([p.C1, p.D12]), D11=p.D11,
+                          D12=np.zeros((p.C1.shape[0], 1)), C2=np.hstack([p.C2, p.D22]),
+                          D22=np.zeros((p.C2.shape[0], 1)), Cy=Cy, Cv=np.hstack([Cv, Dv]), Ev=Ev)
+
+
+def scaled_augmented(ap: AugmentedPlant, base: Scaling) -> tuple[ScaledPlant, np.ndarray, np.ndarray]:
+    """(ScaledPlant, Cv scaled, Ev scaled): states by (Tx, umax), du/dt by umax x INTEGRATOR_RATE,
+    measurements by (Ty, umax). The voltage row stays in volts."""
+    su_v = base.su * INTEGRATOR_RATE
+    Tx = sla.block_diag(base.Tx, [[base.su]])
+    Ty = sla.block_diag(base.Ty, [[base.su]])
+    Ti = np.linalg.inv(Tx)
+    sc = Scaling(Tx=Tx, su=su_v, Ty=Ty)
+    sp = ScaledPlant(A=Ti @ ap.A @ Tx, B1=Ti @ ap.B1, B2=Ti @ ap.B2 * su_v, C1=ap.C1 @ Tx, D11=ap.D11,
+                     D12=ap.D12 * su_v, C2=ap.C2 @ Tx, D22=ap.D22 * su_v,
+                     Cy=np.linalg.inv(Ty) @ ap.Cy @ Tx, scaling=sc)
+    return sp, ap.Cv @ Tx, ap.Ev * su_v
+
+
+def add_rms_outputs(pb: _Problem, rows, tau: float = 1.0, name: str = "rms") -> None:
+    """Add var(g_i (C_i x + E_i u_pb)) < 1 for unit-intensity white road velocity, per row.
+
+    ``rows``: a list of (C_i (1, n), E_i (1, 1), g_i) in ``pb``'s (scaled) coordinates, g_i the
+    normalising gain (1 / allowed RMS per sqrt(m^2/s) of road intensity). LMIs on the shared X, Y:
+
+    - Gramian: [[He(M_A), b], [b', -tau]] < 0, i.e. A P^-1 + P^-1 A' + B B' / tau < 0, so the
+      closed-loop Gramian W <= tau P^-1;
+    - per row: [[X, I, R'], [I, Y, S'], [R, S, 1 / tau]] > 0, i.e. c P^-1 c' < 1 / tau;
+
+    together c W c' < 1. ``tau`` > 0 is fixed (the product is not jointly convex); it only moves the
+    shared Lyapunov matrix, not the bound, and :func:`solve_supply_design` searches it.
+    Reusable by any problem built on :class:`_Problem` (e.g. a comfort design on the augmented plant).
+    """
+    sp, n = pb.sp, pb.n
+    MA, _ = pb._MA_MP()
+    b = cp.vstack([sp.B1, pb.Y @ sp.B1])
+    nw = sp.B1.shape[1]
+    r = math.sqrt(tau)  # both LMIs written with unit corners (congruence by sqrt(tau)): better conditioned
+    pb.add_psd(f"{name}-gramian", -cp.bmat([[MA + MA.T, b / r], [b.T / r, -np.eye(nw)]]))
+    I = np.eye(n)
+    for i, (C, E, g) in enumerate(rows):
+        R = (g * r) * (C @ pb.X + E @ pb.Ch)
+        S = (g * r) * (C + E @ pb.Dh @ sp.Cy)
+        pb.add_psd(f"{name}[{i}]", cp.bmat([[pb.X, I, R.T], [I, pb.Y, S.T], [R, S, np.eye(1)]]))
+
+
+def add_voltage_rms(pb: _Problem, Cv: np.ndarray, Ev: np.ndarray, gain: float, tau: float = 1.0,
+                    force_gain: float | None = None) -> None:
+    """:func:`add_rms_outputs` for the voltage row U = Cv xa + Ev du/dt (gain = sqrt(q) / sigma_max)
+    and, with ``force_gain``, the force u (the last augmented state) on the same road."""
+    rows = [(Cv, Ev, gain)]
+    if force_gain is not None:
+        cu = np.zeros((1, pb.n))
+        cu[0, -1] = 1.0
+        rows.append((cu, np.zeros((1, 1)), force_gain))
+    add_rms_outputs(pb, rows, tau, "voltage")
+
+
+def realize_with_integrator(ka: StateSpace) -> StateSpace:
+    """The final controller y -> u of an augmented-plant controller ya = [y; u] -> du/dt.
+
+    States [xi; u]: xi' = Ak xi + Bk_y y + Bk_u u, u' = Ck xi + Dk_y y + Dk_u u, output u.
+    Order nk + 1, strictly proper (D = 0).
+    """
+    nk = ka.A.shape[0]
+    By, Bu = ka.B[:, :-1], ka.B[:, -1:]
+    Dy, Du = ka.D[:, :-1], ka.D[:, -1:]
+    A = np.block([[ka.A, Bu], [ka.C, Du]])
+    B = np.vstack([By, Dy])
+    C = np.hstack([np.zeros((1, nk)), np.ones((1, 1))])
+    return StateSpace(A=A, B=B, C=C, D=np.zeros((1, By.shape[1])))
+
+
+# ---- verification (independent of the LMI variables) --------------------------------------------
+
+@dataclass(frozen=True)
+class VoltageStatistics:
+    """Closed-loop voltage on the design road (ideal current loop, Gaussian).
+
+    rms_V : RMS of U (V); saturation_fraction : P(|U| > supply); limit_fraction : P(|U| > the
+    usable voltage (1 - margin) supply); iso_class, speed_kmh : the design road.
+    """
+
+    rms_V: float
+    saturation_fraction: float
+    limit_fraction: float
+    iso_class: str
+    speed_kmh: float
+    supply_V: float
+
+    def as_dict(self) -> dict:
+        return {"rms_voltage_predicted_V": self.rms_V,
+                "voltage_saturation_fraction_predicted": self.saturation_fraction,
+                "design_road": {"iso_class": self.iso_class, "speed_kmh": self.speed_kmh},
+                "supply_voltage_V": self.supply_V}
+
+
+def voltage_row(params: Params, p: Plant, k: StateSpace) -> np.ndarray:
+    """c (1, n + nk) with U = c x_cl in the closed loop of ``p`` and ``k`` (x_cl = [x; xi]).
+
+    U = Cv x + Dv u + Ev du/dt with u = Cu x_cl and du/dt = Cu A_cl x_cl + Cu B_cl w; Cu B_cl = 0
+    for this plant (the measurements y = [stroke, body velocity] do not see the road velocity
+    directly and Dy = 0), checked here: U then has no feedthrough and a finite variance.
+    """
+    from .verify import closed_loop
+
+    cl = closed_loop(p, k)
+    Cv, Dv, Ev = voltage_output(params)
+    Cu = np.hstack([k.D @ p.Cy, k.C])
+    feed = float(np.abs(Cu @ cl.B).max())
+    if feed > 1e-12 * max(1.0, float(np.abs(Cu).max())):
+        raise ValueError("voltage_row: du/dt has a feedthrough from the road velocity")
+    return np.hstack([Cv, np.zeros((1, k.A.shape[0]))]) + Dv @ Cu + Ev @ Cu @ cl.A
+
+
+def voltage_statistics(params: Params, p: Plant, k: StateSpace, iso_class: str | None = None,
+                       speed_kmh: float | None = None) -> VoltageStatistics:
+    """RMS voltage and predicted saturation fraction from the closed-loop Lyapunov equation.
+
+    Road: ``iso_class``/``speed_kmh`` (default the design road ``design.supply``). The closed loop
+    must be stable (raises ValueError otherwise).
+    """
+    from .verify import closed_loop, gramian
+
+    s = params.design.supply
+    iso_class = iso_class or s.iso_class
+    speed_kmh = speed_kmh if speed_kmh is not None else s.speed_kmh
+    cl = closed_loop(p, k)
+    if np.max(np.linalg.eigvals(cl.A).real) >= 0:
+        raise ValueError("voltage_statistics: the closed loop is unstable")
+    c = voltage_row(params, p, k)
+    W = gramian(cl.A, cl.B)
+    q = road_intensity(iso_class, speed_kmh)
+    sigma = math.sqrt(max(float(q * (c @ W @ c.T)[0, 0]), 0.0))
+    supply = params.motor.supply_voltage
+    limit = (1.0 - s.voltage_margin) * supply
+    return VoltageStatistics(rms_V=sigma, saturation_fraction=saturation_fraction(supply, sigma),
+                             limit_fraction=saturation_fraction(limit, sigma), iso_class=iso_class,
+                             speed_kmh=speed_kmh, supply_V=supply)
+
+
+# ---- the design ---------------------------------------------------------------------------------
+
+TAU_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
+"""Values of the Gramian scaling tau tried (:func:`add_rms_outputs`): the design keeps the one of
+least gamma among the feasible ones (8 LMI solves)."""
+
+
+@dataclass(frozen=True)
+class SupplySolution:
+    """A supply-aware LMI solution: the final controller y -> u (SI, order n + 2), the LMI data,
+    the tau used and the split condition of the augmented recovery."""
+
+    controller: StateSpace
+    lmi: object
+    tau: float
+    split_condition: float
+    tried: tuple
+
+
+def solve_supply_design(params: Params, p: Plant, *, mode: str, rho: float):
+    """Solve the mode's LMIs on the integrator-augmented plant with the RMS voltage and force
+    constraints of ``design.supply``; search tau over :data:`TAU_GRID`.
+
+    Returns (SupplySolution or None, last status). The LMIs of the mode are the same functions as
+    the plain design's (:func:`codegen.synthesis.lmi.solve_design`) on the augmented data.
+    """
+    from .lmi import scaling_for, solve_design
+    from .recover import recover
+
+    ds = params.design
+    tg = target(params)
+    ap = augment(p, params)
+    sp, Cv, Ev = scaled_augmented(ap, scaling_for(params))
+    gain = math.sqrt(tg.q) / tg.sigma_max
+    force_gain = math.sqrt(tg.q) * sp.scaling.Tx[-1, -1] / tg.force_sigma_max
+    best, status, tried = None, "not solved", []
+    for tau in TAU_GRID:
+        sol, st = solve_design(sp, mode=mode, rho=rho, peak_form=ds.peak_form, region=ds.pole_region,
+                               solver=ds.solver, margin=ds.lmi_margin, tie_break=ds.tie_break,
+                               extra=lambda pb, tau=tau: add_voltage_rms(pb, Cv, Ev, gain, tau, force_gain))
+        tried.append((tau, st, None if sol is None else float(sol.gamma)))
+        status = st
+        if sol is not None and (best is None or sol.gamma < best[0].gamma):
+            best = (sol, tau)
+    if best is None:
+        return None, status
+    sol, tau = best
+    ka, cond = recover(sol, sp)
+    return SupplySolution(controller=realize_with_integrator(ka), lmi=sol, tau=tau,
+                          split_condition=cond, tried=tuple(tried)), sol.status
+
+
+def check_supply(params: Params, p: Plant, k: StateSpace, label: str, rtol: float = 1e-3) -> dict:
+    """Verify a supply-aware controller from its own closed loop (Lyapunov covariance, independent
+    of the LMI variables) against what the LMIs promised: RMS voltage <= sigma_max and RMS force
+    <= force_sigma_max on the design road. Returns the JSON entries; raises VerificationError.
+    """
+    from ..errors import VerificationError
+    from .verify import closed_loop, gramian
+
+    tg = target(params)
+    st = voltage_statistics(params, p, k)
+    cl = closed_loop(p, k)
+    cu = np.hstack([k.D @ p.Cy, k.C])
+    force_rms = math.sqrt(max(float(tg.q * (cu @ gramian(cl.A, cl.B) @ cu.T)[0, 0]), 0.0))
+    if st.rms_V > tg.sigma_max * (1 + rtol):
+        raise VerificationError(
+            f"{label}: verified RMS voltage {st.rms_V:.4g} V on class {tg.iso_class} at "
+            f"{tg.speed_kmh:g} km/h exceeds the LMI bound {tg.sigma_max:.4g} V (design.supply)")
+    if force_rms > tg.force_sigma_max * (1 + rtol):
+        raise VerificationError(
+            f"{label}: verified RMS force {force_rms:.4g} N on class {tg.iso_class} at "
+            f"{tg.speed_kmh:g} km/h exceeds the LMI bound {tg.force_sigma_max:.4g} N (design.supply)")
+    return {**st.as_dict(), "rms_voltage_bound_V": tg.sigma_max,
+            "voltage_limit_V": tg.limit, "voltage_limit_fraction_predicted": st.limit_fraction,
+            "rms_force_predicted_N": force_rms, "rms_force_bound_N": tg.force_sigma_max,
+            "force_saturation_fraction_predicted": saturation_fraction(params.limits.umax, force_rms),
+            "target_saturation": tg.target_fraction, "target_force_saturation": tg.force_fraction}
