@@ -296,6 +296,15 @@ CASES = [
     ("save-symlink", ["synth", "--scheme", "S1", "--save", "lk"], _link("lk", "precious.txt"), "--save", None),
     # ---- robustness analysis: a grid of 100000^6 points must be refused, not started ----------
     ("robust-grid-huge", ["robust", "--scheme", "S1", "--mode", "paper", "--grid", "100000"], None, "--grid", None),
+    # ---- supply-aware design (design.supply): bad values and an infeasible demand --------------
+    ("supply-negative-margin", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\nvoltage_margin = -0.1\n"), "design.supply.voltage_margin", None),
+    ("supply-target-zero", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 0\n"), "design.supply.target_saturation", None),
+    ("supply-target-one", ["simulate", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 1.0\n"), "design.supply.target_saturation", None),
+    ("supply-infeasible", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 1e-9\n"), "design.supply", None),
 ]
 
 

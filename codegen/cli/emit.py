@@ -6,7 +6,7 @@ import argparse
 
 from . import add_config_argument
 from .options import (METHODS, PRECISIONS, REALIZATIONS, RENDER_MODES, SCHEMES, TARGETS, add_choice,
-                      add_json_argument)
+                      add_json_argument, add_supply_argument, with_supply)
 
 
 def hz(text: str) -> float:
@@ -43,6 +43,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "the bump) to report.html; float/double only; the report then depends on this "
                         "machine's compiler")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
+    add_supply_argument(p)
     add_config_argument(p)
     add_json_argument(p)
     p.set_defaults(func=run)
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     if args.report_sil and args.precision not in ("float", "double"):
         raise ConfigError("--report-sil", args.precision, "allowed with --precision float or double "
                                                           "(fixed point: the bit-true tests)")
-    prm = P.load(args.config)            # and before the heavy imports
+    prm = with_supply(P.load(args.config), args)  # and before the heavy imports
     from ..emit import build
     design = None
     if args.design is not None:
@@ -73,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--scheme", args.scheme, f"the --design file is for {design.scheme}")
     scheme = args.scheme or (design.scheme if design is not None else None)
     if args.robust:
+        if prm.design.supply.enabled:
+            raise ConfigError("--robust", True, "not allowed with the supply-aware design")
         if design is not None or args.design_envelope:
             raise ConfigError("--robust", True, "not allowed with --design or --design-envelope")
         if scheme is not None:

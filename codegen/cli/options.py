@@ -112,3 +112,20 @@ def add_json_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true",
                    help="print one JSON object on stdout: the result, the files written with their "
                         "sha256, warnings and timings (human output otherwise)")
+
+
+def add_supply_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--supply-aware", action="store_true",
+                   help="design with the supply voltage as a constraint (design.supply.enabled = true: "
+                        "RMS winding voltage and force on the design road design.supply.iso_class/"
+                        "speed_kmh; docs/design-notes.md#supply-aware-design)")
+
+
+def with_supply(prm, args: argparse.Namespace):
+    """``prm`` with ``design.supply.enabled`` set when ``--supply-aware`` was given."""
+    if not getattr(args, "supply_aware", False):
+        return prm
+    from dataclasses import replace
+
+    from ..params import override
+    return override(prm, "design", supply=replace(prm.design.supply, enabled=True))

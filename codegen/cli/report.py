@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
-from .options import add_json_argument
+from .options import add_json_argument, add_supply_argument, with_supply
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +14,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--design", metavar="FILE", action="append",
                    help="design file (synth --save) replacing the default design of its scheme and mode "
                         "(repeatable, one per scheme and mode)")
+    add_supply_argument(p)
     p.add_argument("--out", default="report", metavar="DIR", help="output directory (default ./report)")
     add_json_argument(p)
     p.set_defaults(func=run)
@@ -29,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from .output import Run
 
     run = Run("report", args.json)
-    prm = P.load(args.config)
+    prm = with_supply(P.load(args.config), args)
     rate = prm.sampling.rate_lower  # the longest run of the report is the random road
     check_budget(int(round(prm.road.duration * rate)), "road.duration", prm.road.duration, rate)
     check_output_dir(args.out, "--out", kind="report")  # all before the heavy imports

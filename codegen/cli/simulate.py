@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
-from .options import ISO_CLASSES, RENDER_MODES, ROADS, SIM_SCHEMES, add_choice, add_json_argument
+from .options import (ISO_CLASSES, RENDER_MODES, ROADS, SIM_SCHEMES, add_choice, add_json_argument,
+                      add_supply_argument, with_supply)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--substeps", type=int, default=1,
                    help="plant steps per lower-loop sample (default: %(default)s, at most 1000); a run over the "
                         "memory budget (2 GiB, $GEN_CONTROLLER_MEMORY_BUDGET_MB) is refused before it starts")
+    add_supply_argument(p)
     add_config_argument(p)
     add_json_argument(p)
     p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically); "
@@ -161,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     from .output import Run
 
     run = Run("simulate", args.json)
-    prm = P.load(args.config)
+    prm = with_supply(P.load(args.config), args)
     _check_cheap_options(args, prm)  # before the seconds of importing scipy and the solver
     from ..simulate import SCHEME_CHOICES, metrics, progress_bar
     from ..simulate import run as sim_run

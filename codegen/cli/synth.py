@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
-from .options import MODES, SCHEMES, SOLVER_HELP, SOLVERS, add_choice, add_json_argument
+from .options import (MODES, SCHEMES, SOLVER_HELP, SOLVERS, add_choice, add_json_argument, add_supply_argument,
+                      with_supply)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,6 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robust", action="store_true",
                    help="design against the vertices of the [robust] parameter box (multi-model LMIs, "
                         "common-Lyapunov certificate over the box)")
+    add_supply_argument(p)
     add_config_argument(p)
     add_json_argument(p)
     p.add_argument("--save", metavar="FILE", help="write the verified design as a design file (JSON, "
@@ -46,6 +48,13 @@ def _summary(d) -> str:
     if d.envelope is not None:
         e = d.envelope
         lines.append(f"  envelope           rho_max {e.rho_max:.4g} m^2/s, bump <= {e.bump_height_max_m:.4f} m")
+    j = d.to_json()
+    if "rms_voltage_predicted_V" in j:
+        r = j["design_road"]
+        lines.append(f"  voltage (predicted) RMS {j['rms_voltage_predicted_V']:.3g} V, saturated "
+                     f"{100 * j['voltage_saturation_fraction_predicted']:.2f} % of the time on class "
+                     f"{r['iso_class']} at {r['speed_kmh']:g} km/h (ideal current loop, Gaussian); "
+                     f"controller order {j['controller_order']}")
     for n in d.notes[1:]:
         lines.append(f"  note               {n}")
     return "\n".join(lines)
@@ -61,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     run = Run("synth", args.json)
     with run.phase("load"):
-        prm = P.load(args.config)  # validate everything before the (slow) solver import
+        prm = with_supply(P.load(args.config), args)  # validate everything before the (slow) solver import
         if args.solver is not None:
             prm = P.override(prm, "design", solver=args.solver)
         if args.scheme not in SCHEMES:
@@ -76,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         with run.phase("synthesis", f"{args.scheme} {args.mode or prm.design.mode}: LMIs and verification"):
             if args.robust:
+                if prm.design.supply.enabled:
+                    raise ConfigError("--robust", True, "not allowed with the supply-aware design")
                 if args.design_envelope:
                     raise ConfigError("--robust", True, "not allowed with --design-envelope")
                 from ..synthesis.multimodel import synthesize_robust

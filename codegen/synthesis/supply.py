@@ -49,8 +49,8 @@ from ..road import ISO_N0, iso_gd0
 from .lmi import ScaledPlant, Scaling, _Problem
 from .recover import StateSpace
 
-INTEGRATOR_RATE = 100.0
-"""rad/s: the scale of du/dt in the LMI (du/dt in units of umax x 100 1/s) that keeps the
+INTEGRATOR_RATE = 10.0
+"""rad/s: the scale of du/dt in the LMI (du/dt in units of umax x 10 1/s) that keeps the
 augmented input column O(1); it changes no norm (only an input scaling)."""
 
 
@@ -280,9 +280,9 @@ def voltage_statistics(params: Params, p: Plant, k: StateSpace, iso_class: str |
 
 # ---- the design ---------------------------------------------------------------------------------
 
-TAU_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
+TAU_GRID = (10.0, 100.0, 300.0, 1000.0, 2000.0, 5000.0)
 """Values of the Gramian scaling tau tried (:func:`add_rms_outputs`): the design keeps the one of
-least gamma among the feasible ones (8 LMI solves)."""
+least gamma among the feasible ones (6 LMI solves; clarabel fails on some, the grid is what worked for S1-S3)."""
 
 
 @dataclass(frozen=True)
