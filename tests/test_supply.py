@@ -1,0 +1,150 @@
+"""Supply-aware design (docs/design-notes.md#supply-aware-design): the voltage covariance against an
+independent computation, the LMI bound, the integrator realization, predicted vs measured voltage,
+and the acceptance figures of issue 11 (saturation fractions measured by the two-layer simulation)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy import stats
+
+from codegen import params as P
+from codegen import road as R
+from codegen.plant import plant
+from codegen.simulate import run as sim_run
+from codegen.synthesis import synthesize_cached
+from codegen.synthesis.supply import (gaussian_quantile, realize_with_integrator, road_intensity,
+                                      saturation_fraction, target)
+from codegen.synthesis.recover import StateSpace
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def supply_params(**kw):
+    prm = P.load(None)
+    return P.override(prm, "design", supply=replace(prm.design.supply, enabled=True, **kw))
+
+
+def _independent_voltage_variance(prm, scheme, k, iso_class, speed_kmh) -> float:
+    """var(U) built from the quarter-car equations written here (not codegen.plant's matrices):
+    U = R I + L dI/dt + phi (dxs - dxu), I = u / phi, road velocity white of intensity q."""
+    v, m = prm.vehicle, prm.motor
+    A = np.array([[0, 1, 0, -1], [-v.ks / v.ms, -v.cs / v.ms, 0, v.cs / v.ms], [0, 0, 0, 1],
+                  [v.ks / v.mu, v.cs / v.mu, -v.ku / v.mu, -v.cs / v.mu]], float)
+    Bw = np.array([[0], [0], [-1], [0]], float)
+    Bu = np.array([[0], [1 / v.ms], [0], [-1 / v.mu]])
+    Cy = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], float)
+    Acl = np.block([[A + Bu @ k.D @ Cy, Bu @ k.C], [k.B @ Cy, k.A]])
+    Bcl = np.vstack([Bw, np.zeros((k.A.shape[0], 1))])
+    cu = np.hstack([k.D @ Cy, k.C])                    # u = cu x_cl
+    cdu = cu @ Acl                                      # du/dt (no road feedthrough: cu Bcl = 0)
+    assert abs((cu @ Bcl).item()) < 1e-12
+    cv = np.hstack([[[0, m.phi, 0, -m.phi]], np.zeros((1, k.A.shape[0]))])
+    c = cv + (m.resistance / m.phi) * cu + (m.inductance / m.phi) * cdu
+    W = sla.solve_continuous_lyapunov(Acl, -Bcl @ Bcl.T)
+    gd0 = 256e-6 * 4.0 ** ("ABCDEFGH".index(iso_class) - 2)       # ISO 8608: class C 256e-6 m^3
+    q = 0.5 * (2 * math.pi * 0.1) ** 2 * gd0 * speed_kmh / 3.6   # two-sided intensity, m^2/s
+    return q * (c @ W @ c.T).item()
+
+
+def test_gaussian_quantile_and_fraction():
+    for f in (0.02, 0.1, 0.25):
+        k = gaussian_quantile(f)
+        assert 2 * stats.norm.sf(k) == pytest.approx(f, rel=1e-9)
+        assert saturation_fraction(k * 7.0, 7.0) == pytest.approx(f, rel=1e-9)
+
+
+def test_road_intensity_against_spectrum():
+    # one-sided velocity PSD (2 pi n0)^2 Gd(n0) V; q is half of it (E[w w] = q delta)
+    assert road_intensity("C", 30.0) == pytest.approx(0.5 * (2 * math.pi * 0.1) ** 2 * 256e-6 * 30 / 3.6)
+
+
+def test_realization_with_integrator_transfer_function():
+    """u = (1/s) du/dt with du/dt = Ka [y; u]: the final controller equals
+    (s - Ka_u(s))^-1 Ka_y(s) at every frequency."""
+    rng = np.random.default_rng(1)
+    ka = StateSpace(A=rng.normal(size=(5, 5)) - 6 * np.eye(5), B=rng.normal(size=(5, 3)),
+                    C=rng.normal(size=(1, 5)), D=rng.normal(size=(1, 3)))
+    k = realize_with_integrator(ka)
+    assert k.A.shape == (6, 6) and np.all(k.D == 0)
+    for w in (0.3, 2.0, 40.0):
+        s = 1j * w
+        Ga = ka.C @ np.linalg.solve(s * np.eye(5) - ka.A, ka.B) + ka.D
+        expected = Ga[:, :2] / (s - Ga[0, 2])
+        G = k.C @ np.linalg.solve(s * np.eye(6) - k.A, k.B) + k.D
+        assert np.allclose(G, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_design_json_covariance_independent_and_within_the_lmi_bound():
+    prm = supply_params()
+    d = synthesize_cached(prm, "S1", "paper")
+    j = d.to_json()
+    assert j["supply_aware"] is True and j["controller_order"] == 6
+    var = _independent_voltage_variance(prm, "S1", d.controller, "E", 60.0)
+    assert j["rms_voltage_predicted_V"] == pytest.approx(math.sqrt(var), rel=1e-6)
+    assert j["voltage_saturation_fraction_predicted"] == pytest.approx(
+        2 * stats.norm.sf(prm.motor.supply_voltage / math.sqrt(var)), rel=1e-6)
+    tg = target(prm)
+    assert math.sqrt(var) <= tg.sigma_max * (1 + 1e-3)          # what the LMI promised
+    # the default (unconstrained) paper design on the same road needs far more voltage
+    base = synthesize_cached(P.load(None), "S1", "paper").to_json()
+    assert base["controller_order"] == 4 and base["supply_aware"] is False
+    assert base["rms_voltage_predicted_V"] > 3 * j["rms_voltage_predicted_V"]
+
+
+def test_verification_refuses_a_controller_beyond_the_bound():
+    """A design file's controller is verified again; a tighter supply target than it was made for
+    must be refused (the covariance is recomputed, not read from the file)."""
+    from codegen.errors import VerificationError
+    from codegen.synthesis import from_controller
+    d = synthesize_cached(supply_params(), "S1", "paper")
+    tight = supply_params(target_saturation=0.001)
+    with pytest.raises(VerificationError, match="RMS voltage"):
+        from_controller(tight, "S1", "paper", d.controller, d.gamma, "test")
+
+
+def test_predicted_vs_measured_rms_voltage_linear_regime():
+    """Class C at 30 km/h: nothing saturates (voltage, i_ref), so the simulation is linear and the
+    measured RMS voltage follows the Lyapunov prediction. Tolerance 40 %: the prediction assumes an
+    ideal current loop and a continuous controller; the 150 Hz current loop tracking a 1 kHz
+    staircase i_ref adds L dI/dt at the sampling steps (measured +31 % for S1), which is what the
+    margin covers; a wrong covariance (e.g. no inductive term, 3-4x lower) falls outside it."""
+    prm = supply_params()
+    d = synthesize_cached(prm, "S1", "paper")
+    from codegen.synthesis.supply import voltage_statistics
+    pred = voltage_statistics(prm, d.plant, d.controller, "C", 30.0).rms_V
+    res = sim_run(prm, "S1", R.iso8608("C", 30.0, 60.0, 0), "paper", design=d)
+    U = res.voltage[:-1]
+    assert np.mean(np.abs(U) >= prm.motor.supply_voltage * (1 - 1e-9)) == 0.0
+    meas = float(np.sqrt(np.mean(U ** 2)))
+    assert pred * 0.9 < meas < pred * 1.4
+
+
+def _simulate_json(args):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "codegen", "simulate", *args, "--json"], capture_output=True,
+                       text=True, env=env, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
+def test_acceptance_saturation_fractions(scheme):
+    """Issue 11: with --supply-aware, voltage saturation <= 2 % on class C at 30 km/h and <= 25 % on
+    class E at 60 km/h (60 s, seed 0), measured by `simulate` (two-layer, lower loop saturating)."""
+    c = _simulate_json(["--scheme", scheme, "--supply-aware", "--road", "iso8608", "--class", "C",
+                        "--speed", "30", "--duration", "60", "--seed", "0"])
+    e = _simulate_json(["--scheme", scheme, "--supply-aware", "--road", "iso8608", "--class", "E",
+                        "--speed", "60", "--duration", "60", "--seed", "0"])
+    assert c["voltage_saturation_fraction"] <= 0.02
+    assert e["voltage_saturation_fraction"] <= 0.25
