@@ -280,9 +280,9 @@ def voltage_statistics(params: Params, p: Plant, k: StateSpace, iso_class: str |
 
 # ---- the design ---------------------------------------------------------------------------------
 
-TAU_GRID = (10.0, 100.0, 300.0, 1000.0, 2000.0, 5000.0)
+TAU_GRID = (10.0, 100.0, 300.0, 1000.0, 1500.0, 2000.0, 3000.0, 5000.0)
 """Values of the Gramian scaling tau tried (:func:`add_rms_outputs`): the design keeps the one of
-least gamma among the feasible ones (6 LMI solves; clarabel fails on some, the grid is what worked for S1-S3)."""
+least gamma among the feasible ones (8 LMI solves; clarabel fails on some, the grid is what worked for S1-S3)."""
 
 
 @dataclass(frozen=True)
