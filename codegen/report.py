@@ -352,6 +352,7 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
           "paper's bump energy the rigorous problem is infeasible. They are designed at "
           f"{params.design.envelope_margin:g} x rho_max and are checked below on the largest bump they guarantee.",
           ""]
+    L += _supply_lines(params, res)
     if res["envelope"]:
         L += ["### Rigorous designs on the bump they guarantee", "",
               "| design | bump height (cm) | rho (m^2/s) | peak stroke | peak tyre load | peak force | constraints |",
@@ -406,9 +407,76 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
     return "\n".join(L)
 
 
+def _supply_runs(params: Params, res: dict, stream=None) -> list[dict]:
+    """Supply-aware report (``design.supply.enabled``): per S1-S3 design, the predicted voltage
+    (closed-loop covariance, ideal current loop, Gaussian) on the design road and on the report's
+    road, and the measured saturation on both (the design road simulated here, same duration and
+    seed as the report road)."""
+    from .synthesis.supply import voltage_statistics
+    s, rr = params.design.supply, params.road
+    design_road = R.iso8608(s.iso_class, s.speed_kmh, rr.duration, rr.seed)
+    rb = {r.label: r.metrics for r in res["road"]}
+    bb = {r.label: r.metrics for r in res["bump"]}
+    out = []
+    for lab, d in res["designs"].items():
+        if d is None or lab not in rb:
+            continue
+        up, lo, _ = controllers(params, d.scheme, d.mode, design_envelope=d.envelope is not None, design=d)
+        m = metrics(simulate(params, design_road, up, lo, label=lab,
+                             progress=progress_bar(f"{lab} {design_road.name}", stream)), params)
+        pd = voltage_statistics(params, d.plant, d.controller)
+        pr = voltage_statistics(params, d.plant, d.controller, rr.iso_class, rr.speed_kmh)
+        out.append({"label": lab, "controller_order": int(d.controller.A.shape[0]),
+                    "hinf_norm": float(d.verification.hinf_norm),
+                    "design_road": design_road.name, "predicted_design_road": pd.saturation_fraction,
+                    "rms_voltage_predicted_design_road_V": pd.rms_V,
+                    "measured_design_road": m["voltage_saturation_fraction"],
+                    "report_road": res["road_obj"].name, "predicted_report_road": pr.saturation_fraction,
+                    "measured_report_road": rb[lab]["voltage_saturation_fraction"],
+                    "rms_body_acc_wk_design_road": m["rms_body_acc_wk"],
+                    "rms_body_acc_wk_report_road": rb[lab]["rms_body_acc_wk"],
+                    "bump_constraints_ok": bool(bb[lab]["constraints_ok"])})
+    return out
+
+
+def _supply_lines(params: Params, res: dict) -> list[str]:
+    rows = res.get("supply")
+    if not rows:
+        return []
+    s, rr = params.design.supply, params.road
+    rb = {r.label: r.metrics for r in res["road"]}
+    L = ["### Supply-aware designs: voltage saturation predicted and measured", "",
+         f"Every design here was made with the supply voltage as a constraint (docs/design-notes.md#supply-aware-design): "
+         f"RMS winding voltage <= (1 - {s.voltage_margin:g}) x {params.motor.supply_voltage:g} V / k on class "
+         f"{s.iso_class} at {s.speed_kmh:g} km/h, k for {100 * s.target_saturation:g} % (Gaussian), force RMS for "
+         f"{100 * s.force_saturation:g} % beyond umax. Predicted: exact closed-loop covariance, ideal current "
+         "loop, Gaussian; measured: the two-layer simulation (sampled upper controller, saturating current loop).", "",
+         f"| design | order | predicted, class {s.iso_class} {s.speed_kmh:g} km/h | measured, class {s.iso_class} "
+         f"{s.speed_kmh:g} km/h | predicted, class {rr.iso_class} {rr.speed_kmh:g} km/h | measured, class "
+         f"{rr.iso_class} {rr.speed_kmh:g} km/h | W_k RMS body acc. (m/s^2), {rr.iso_class} / {s.iso_class} | "
+         "bump constraints |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['label']} | {r['controller_order']} | {100 * r['predicted_design_road']:.1f} % | "
+                 f"{100 * r['measured_design_road']:.1f} % | {100 * r['predicted_report_road']:.2f} % | "
+                 f"{100 * r['measured_report_road']:.2f} % | {r['rms_body_acc_wk_report_road']:.3f} / "
+                 f"{r['rms_body_acc_wk_design_road']:.3f} | "
+                 f"{'satisfied' if r['bump_constraints_ok'] else 'violated'} |")
+    if "passive" in rb:
+        worse = [r["label"] for r in rows if r["rms_body_acc_wk_report_road"] > rb["passive"]["rms_body_acc_wk"]]
+        L += ["", f"Passive (open circuit) W_k RMS body acceleration on class {rr.iso_class}: "
+                  f"{rb['passive']['rms_body_acc_wk']:.3f} m/s^2; "
+              + (f"worse than passive with the constraint: {', '.join(worse)}." if worse
+                 else "every supply-aware design is at least as comfortable as passive.")
+              + " The constraint costs comfort against the unconstrained designs (H-infinity norm about "
+                "twice theirs: docs/design-notes.md#supply-aware-design)."]
+    return L + [""]
+
+
 def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     """Run everything and return {relative path: bytes} of the report."""
     res = run_all(params, stream, designs)
+    if params.design.supply.enabled:
+        res["supply"] = _supply_runs(params, res, stream)
     files: dict[str, bytes] = {}
     title_b = (f"Bump Am = {params.bump.height:g} m, L = {params.bump.length:g} m at {params.bump.speed_kmh:g} km/h")
     for q in QUANTITIES:
@@ -424,6 +492,8 @@ def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     dump = {key: [{"label": r.label, "mode": r.mode, "road": r.road, **r.metrics} for r in res[key]]
             for key in ("bump", "road", "envelope")}
     dump["skipped"] = res["skipped"]
+    if res.get("supply"):
+        dump["supply"] = res["supply"]
     dump["paper_power_w"] = PAPER_POWER_W
     files["metrics.json"] = (json.dumps(dump, indent=2, default=float) + "\n").encode()
     return files
