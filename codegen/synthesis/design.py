@@ -194,6 +194,21 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         notes.append(f"designed at the guaranteed envelope: rho = {ds.envelope_margin:g} x rho_max "
                      f"= {rho:.6g} m^2/s (bump height {params.bump.height * math.sqrt(rho / params.rho_bump):.4f} m)")
     if ds.supply.enabled:
+        if design_envelope:  # the envelope of the supply-aware problem, not the plain plant's
+            from .supply import supply_envelope
+            t_star, _ = supply_envelope(params, p)
+            if t_star is None:
+                raise InfeasibleDesign(f"{scheme} rigorous supply-aware: no envelope (solver status {_}): "
+                                       "the energy, region and supply LMIs are infeasible together; relax "
+                                       "design.supply", {"scheme": scheme, "mode": mode, "feasible": False,
+                                                         "supply_aware": True})
+            rho_max = 1.0 / t_star
+            env = Envelope(rho_max=rho_max, bump_height_max_m=params.bump.height * math.sqrt(rho_max / params.rho_bump),
+                           best_peak=math.sqrt(params.rho * t_star), t_star=t_star)
+            rho = ds.envelope_margin * rho_max
+            notes[-1] = (f"designed at the guaranteed envelope of the supply-aware problem: rho = "
+                         f"{ds.envelope_margin:g} x rho_max = {rho:.6g} m^2/s (bump height "
+                         f"{params.bump.height * math.sqrt(rho / params.rho_bump):.4f} m)")
         return _synthesize_supply(params, scheme, mode, p, rho, env, notes)
     sol, status = solve_design(sp, mode=mode, rho=rho, peak_form=ds.peak_form, region=ds.pole_region,
                                solver=ds.solver, margin=ds.lmi_margin, tie_break=ds.tie_break)

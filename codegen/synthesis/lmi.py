@@ -265,7 +265,7 @@ def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, regi
 
 
 def solve_envelope(sp: ScaledPlant, *, peak_form: str, region: PoleRegion, solver: str,
-                   margin: float, tie_break: float) -> tuple[LmiSolution | None, str]:
+                   margin: float, tie_break: float, extra=None) -> tuple[LmiSolution | None, str]:
     """Minimise the common corner t of the peak LMIs with P^-1 >= Gramian (eq. 9a).
 
     At the optimum t*, c_i P^-1 c_i' <= t* for every channel, so rho_max = 1 / t* is the largest
@@ -277,6 +277,8 @@ def solve_envelope(sp: ScaledPlant, *, peak_form: str, region: PoleRegion, solve
     pb.stability()
     pb.peak(peak_form, t)
     pb.region(region)
+    if extra is not None:  # further LMIs, as in solve_design
+        extra(pb)
     status, dt = pb.solve(t + tie_break * 1e-3 * pb.regularizer(), solver)
     if status not in _OK:
         return None, status

@@ -280,9 +280,11 @@ def voltage_statistics(params: Params, p: Plant, k: StateSpace, iso_class: str |
 
 # ---- the design ---------------------------------------------------------------------------------
 
-TAU_GRID = (10.0, 100.0, 300.0, 1000.0, 1500.0, 2000.0, 3000.0, 5000.0)
+TAU_GRID = (1.0, 10.0, 100.0, 300.0, 1000.0, 1500.0, 2000.0, 3000.0, 5000.0)
 """Values of the Gramian scaling tau tried (:func:`add_rms_outputs`): the design keeps the one of
-least gamma among the feasible ones (8 LMI solves; clarabel fails on some, the grid is what worked for S1-S3)."""
+least gamma among the feasible ones (9 LMI solves). tau = 1 is the natural value in rigorous mode
+(its bounded-real LMI implies P^-1 >= W); paper mode needs tau ~ gamma^2 (its w-block LMI gives only
+P^-1 >= W / gamma^2). Clarabel fails on some points; the grid is what worked for S1-S3."""
 
 
 @dataclass(frozen=True)
@@ -328,6 +330,31 @@ def solve_supply_design(params: Params, p: Plant, *, mode: str, rho: float):
     ka, cond = recover(sol, sp)
     return SupplySolution(controller=realize_with_integrator(ka), lmi=sol, tau=tau,
                           split_condition=cond, tried=tuple(tried)), sol.status
+
+
+def supply_envelope(params: Params, p: Plant):
+    """Guaranteed envelope with the supply rows: the least common peak corner t* of the energy
+    LMIs (P^-1 >= Gramian, peaks <= t) on the augmented plant together with the RMS voltage and
+    force LMIs, over :data:`TAU_GRID`; rho_max = 1 / t* (docs/design-notes.md#energy-to-peak-guarantee).
+
+    Returns (t*, tau) or (None, last status).
+    """
+    from .lmi import scaling_for, solve_envelope
+
+    ds = params.design
+    tg = target(params)
+    ap = augment(p, params)
+    sp, Cv, Ev = scaled_augmented(ap, scaling_for(params))
+    gain = math.sqrt(tg.q) / tg.sigma_max
+    force_gain = math.sqrt(tg.q) * sp.scaling.Tx[-1, -1] / tg.force_sigma_max
+    best, status = None, "not solved"
+    for tau in TAU_GRID:
+        sol, status = solve_envelope(sp, peak_form=ds.peak_form, region=ds.pole_region, solver=ds.solver,
+                                     margin=ds.lmi_margin, tie_break=ds.tie_break,
+                                     extra=lambda pb, tau=tau: add_voltage_rms(pb, Cv, Ev, gain, tau, force_gain))
+        if sol is not None and (best is None or sol.t < best[0]):
+            best = (float(sol.t), tau)
+    return best if best is not None else (None, status)
 
 
 def check_supply(params: Params, p: Plant, k: StateSpace, label: str, rtol: float = 1e-3) -> dict:
