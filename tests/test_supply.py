@@ -148,3 +148,41 @@ def test_acceptance_saturation_fractions(scheme):
                         "--speed", "60", "--duration", "60", "--seed", "0"])
     assert c["voltage_saturation_fraction"] <= 0.02
     assert e["voltage_saturation_fraction"] <= 0.25
+
+
+@pytest.mark.slow
+def test_emitted_supply_aware_c_compiles_runs_in_sil_and_fixed32_verifies(tmp_path):
+    """The order-6 supply-aware controller through the whole chain: float C compiled with gcc under
+    the strict flags, closed loop in SIL (C controllers in the simulator) equal to the Python
+    reference of the emitted matrices to 1e-3 relative (float round-off, as sil_tests), and the
+    fixed32 emission meets its guaranteed i_ref error bound (1 % of I_MAX) and compiles."""
+    from codegen import sil
+    from codegen.discretize import DiscreteStateSpace
+    from codegen.emit import build
+    from codegen.energy import metrics
+    from codegen.simulate import DiscreteLower, DiscreteUpper, simulate
+
+    prm = supply_params()
+    d = synthesize_cached(prm, "S1", "paper")
+    em = build(prm, "S1", design=d, precision="float")
+    dd = em.discrete
+    assert dd.nk == 6
+    L = sil.load(em, "gcc")
+    rd = R.iso8608("C", 30.0, 10.0, 0)
+    res_sil = simulate(prm, rd, L.upper(), L.lower(), label="S1")
+    up = DiscreteUpper(DiscreteStateSpace(dd.Ad, dd.Bd, dd.Cd, dd.Dd, dd.ts_upper), prm)
+    up.i_max = dd.i_max
+    res_ref = simulate(prm, rd, up, DiscreteLower(dd.current_loop), label="S1")
+    m_sil, m_ref = metrics(res_sil), metrics(res_ref)
+    for k in ("rms_body_acc", "rms_current_a", "voltage_saturation_fraction", "peak_stroke_ratio"):
+        assert m_sil[k] == pytest.approx(m_ref[k], rel=1e-3, abs=1e-9), k
+    fx = build(prm, "S1", design=d, precision="fixed32")
+    checks = fx.manifest["fixedpoint"]["checks"]
+    assert checks["i_ref_error_bound_met"] and checks["i_ref_error_bound_A"] <= checks["i_ref_error_bound_target_A"]
+    from codegen.cflags import STRICT
+    for name, data in fx.files.items():
+        (tmp_path / name).write_bytes(data)
+    for c in sorted(n for n in fx.files if n.endswith(".c")):   # warning-free under the strict flags
+        r = subprocess.run(["gcc", *STRICT, "-Werror", "-c", c, "-o", c + ".o"], cwd=tmp_path,
+                           capture_output=True, text=True)
+        assert r.returncode == 0 and not r.stderr, r.stderr
