@@ -186,3 +186,22 @@ def test_emitted_supply_aware_c_compiles_runs_in_sil_and_fixed32_verifies(tmp_pa
         r = subprocess.run(["gcc", *STRICT, "-Werror", "-c", c, "-o", c + ".o"], cwd=tmp_path,
                            capture_output=True, text=True)
         assert r.returncode == 0 and not r.stderr, r.stderr
+
+
+def test_synth_json_save_and_design_file_round_trip(tmp_path, capsys):
+    """`synth --supply-aware --json --save` reports the predicted voltage and the order; the file
+    loads again only with the supply-aware configuration (the enabled section is a synthesis input)
+    and its covariance is verified again on load."""
+    from codegen.cli import main
+    from codegen.designs import DesignFileError, load_design
+    f = tmp_path / "s1.json"
+    assert main(["synth", "--scheme", "S1", "--supply-aware", "--json", "--save", str(f)]) == 0
+    j = json.loads(capsys.readouterr().out)
+    assert j["controller_order"] == 6 and j["supply_aware"] is True
+    assert 0 < j["voltage_saturation_fraction_predicted"] <= 0.1 + 1e-9      # the default target
+    assert j["rms_voltage_predicted_V"] <= j["rms_voltage_bound_V"] * (1 + 1e-3)
+    assert j["design_road"] == {"iso_class": "E", "speed_kmh": 60.0}
+    d = load_design(f, supply_params())
+    assert d.supply["rms_voltage_predicted_V"] == pytest.approx(j["rms_voltage_predicted_V"], rel=1e-9)
+    with pytest.raises(DesignFileError, match="design.supply"):
+        load_design(f, P.load(None))
