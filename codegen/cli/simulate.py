@@ -154,6 +154,18 @@ def _check_cheap_options(args: argparse.Namespace, prm) -> None:
         check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
 
 
+def _predicted_voltage(prm, args: argparse.Namespace, design, mode: str) -> dict:
+    """Predicted RMS voltage and saturation fraction of the simulated design on the simulated ISO
+    road (closed-loop covariance, ideal current loop, Gaussian: docs/design-notes.md#supply-aware-design)."""
+    from ..designs import design_for
+    from ..synthesis.supply import voltage_statistics
+    d = design if design is not None else design_for(prm, args.scheme, mode, args.design_envelope)
+    st = voltage_statistics(prm, d.plant, d.controller, args.iso_class or prm.road.iso_class,
+                            args.speed if args.speed is not None else prm.road.speed_kmh)
+    return {"supply_aware": d.supply is not None, "rms_voltage_predicted_V": st.rms_V,
+            "voltage_saturation_fraction_predicted": st.saturation_fraction}
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -206,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
     with run.phase("metrics"):
         m = metrics(res, prm)
     m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m}
+    if not passive and args.road == "iso8608":  # beside the measured fraction: the linear prediction
+        m.update(_predicted_voltage(prm, args, design, mode))
     if args.csv:
         with run.phase("csv"):
             write_csv(args.csv, res, args.csv_every)
