@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -129,25 +127,33 @@ def test_predicted_vs_measured_rms_voltage_linear_regime():
     assert pred * 0.9 < meas < pred * 1.4
 
 
-def _simulate_json(args):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    r = subprocess.run([sys.executable, "-m", "codegen", "simulate", *args, "--json"], capture_output=True,
-                       text=True, env=env, timeout=600, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout)
+def _simulate_json(args, capsys):
+    """`gen-controller simulate ... --json` in this process (the synthesis cache is shared between
+    the calls, so each design is solved once)."""
+    from codegen.cli import main
+    capsys.readouterr()
+    assert main(["simulate", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mode", ["paper", "rigorous"])
 @pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
-def test_acceptance_saturation_fractions(scheme):
+def test_acceptance_saturation_fractions(scheme, mode, capsys):
     """Issue 11: with --supply-aware, voltage saturation <= 2 % on class C at 30 km/h and <= 25 % on
-    class E at 60 km/h (60 s, seed 0), measured by `simulate` (two-layer, lower loop saturating)."""
-    c = _simulate_json(["--scheme", scheme, "--supply-aware", "--road", "iso8608", "--class", "C",
-                        "--speed", "30", "--duration", "60", "--seed", "0"])
-    e = _simulate_json(["--scheme", scheme, "--supply-aware", "--road", "iso8608", "--class", "E",
-                        "--speed", "60", "--duration", "60", "--seed", "0"])
+    class E at 60 km/h (60 s, seed 0), measured by `simulate` (two-layer, lower loop saturating);
+    rigorous designed at its (supply-aware) envelope. The unconstrained paper design is checked
+    to be far beyond it on class E (what the constraint changes)."""
+    extra = ["--mode", mode] + (["--design-envelope"] if mode == "rigorous" else [])
+    road = ["--road", "iso8608", "--duration", "60", "--seed", "0"]
+    c = _simulate_json(["--scheme", scheme, "--supply-aware", *extra, *road, "--class", "C", "--speed", "30"], capsys)
+    e = _simulate_json(["--scheme", scheme, "--supply-aware", *extra, *road, "--class", "E", "--speed", "60"], capsys)
+    assert c["supply_aware"] and e["supply_aware"]
     assert c["voltage_saturation_fraction"] <= 0.02
     assert e["voltage_saturation_fraction"] <= 0.25
+    if mode == "paper":
+        base = _simulate_json(["--scheme", scheme, *road, "--class", "E", "--speed", "60"], capsys)
+        assert not base["supply_aware"] and base["voltage_saturation_fraction"] > 0.8
 
 
 @pytest.mark.slow
