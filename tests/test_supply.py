@@ -211,3 +211,32 @@ def test_synth_json_save_and_design_file_round_trip(tmp_path, capsys):
     assert d.supply["rms_voltage_predicted_V"] == pytest.approx(j["rms_voltage_predicted_V"], rel=1e-9)
     with pytest.raises(DesignFileError, match="design.supply"):
         load_design(f, P.load(None))
+
+
+def test_report_supply_section_predicted_and_measured():
+    """report.md's supply-aware table: its measured design-road fraction is the simulated one, its
+    predicted ones the closed-loop covariance, and it says whether comfort is worse than passive."""
+    from codegen import report as REP
+    from codegen.energy import metrics
+    from codegen.simulate import simulate
+    from codegen.synthesis.supply import voltage_statistics
+    prm = P.override(supply_params(), "road", duration=5.0)
+    d = synthesize_cached(supply_params(), "S1", "paper")
+    road = R.iso8608("C", 30.0, 5.0, 0)
+    res = {"designs": {"S1": d}, "road_obj": road, "road": [], "bump": []}
+    for lab, scheme, dd in (("passive", "passive", None), ("S1", "S1", d)):
+        for key, rd in (("road", road), ("bump", R.bump(prm))):
+            m = metrics(sim_run(prm, scheme, rd, "paper", design=dd), prm)
+            res[key].append(REP.Run(lab, scheme, "paper", rd.name, m, {}))
+    rows = REP._supply_runs(prm, res)
+    assert [r["label"] for r in rows] == ["S1"]
+    r = rows[0]
+    e = metrics(sim_run(prm, "S1", R.iso8608("E", 60.0, 5.0, 0), "paper", design=d), prm)
+    assert r["measured_design_road"] == e["voltage_saturation_fraction"]
+    assert r["predicted_design_road"] == pytest.approx(
+        voltage_statistics(prm, d.plant, d.controller, "E", 60.0).saturation_fraction, rel=1e-12)
+    res["supply"] = rows
+    text = "\n".join(REP._supply_lines(prm, res))
+    assert f"| S1 | 6 | {100 * r['predicted_design_road']:.1f} % | {100 * r['measured_design_road']:.1f} % |" in text
+    passive_wk = res["road"][0].metrics["rms_body_acc_wk"]
+    assert ("worse than passive with the constraint: S1" in text) == (r["rms_body_acc_wk_report_road"] > passive_wk)
