@@ -17,7 +17,6 @@ from scipy import stats
 
 from codegen import params as P
 from codegen import road as R
-from codegen.plant import plant
 from codegen.simulate import run as sim_run
 from codegen.synthesis import synthesize_cached
 from codegen.synthesis.supply import (gaussian_quantile, realize_with_integrator, road_intensity,
@@ -218,7 +217,6 @@ def test_report_supply_section_predicted_and_measured():
     predicted ones the closed-loop covariance, and it says whether comfort is worse than passive."""
     from codegen import report as REP
     from codegen.energy import metrics
-    from codegen.simulate import simulate
     from codegen.synthesis.supply import voltage_statistics
     prm = P.override(supply_params(), "road", duration=5.0)
     d = synthesize_cached(supply_params(), "S1", "paper")

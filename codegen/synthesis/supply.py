@@ -20,12 +20,15 @@ Form: RMS (H2) on the design road, the primary form because the acceptance is ab
 of time in saturation on random roads. The road velocity of an ISO 8608 class at speed V is white
 with the one-sided PSD S1 = (2 pi n0)^2 Gd(n0) V (docs/design-notes.md#road-roughness), i.e. the
 intensity q = S1 / 2 (m^2/s): E[w(t) w(s)] = q delta(t - s). Then var(U) = q c W c' with W the
-closed-loop controllability Gramian. The LMIs (common Lyapunov matrix with the other objectives)
+closed-loop controllability Gramian. The LMIs (common Lyapunov matrix with the other objectives,
+tau > 0 a fixed scaling searched over :data:`TAU_GRID`)
 
-    [[He(MA), b], [b', -1]] < 0  (P^-1 >= W),    [[X, I, R'], [I, Y, S'], [R, S, 1]] > 0
+    [[He(MA), b], [b', -tau]] < 0  (W <= tau P^-1),    [[X, I, R'], [I, Y, S'], [R, S, 1 / tau]] > 0
 
 with R, S the voltage row scaled by sqrt(q) / sigma_max, give var(U) < sigma_max^2: a bound,
-conservative because P is shared. sigma_max = (1 - voltage_margin) U_supply / k with k the
+conservative because P is shared. A second row bounds the RMS force by umax / k_u
+(``force_saturation``): without it the voltage-optimal controller needs currents far beyond the
+i_ref clamp, which then breaks the linear loop. sigma_max = (1 - voltage_margin) U_supply / k with k the
 two-sided Gaussian quantile of the target saturation fraction f, P(|N(0, 1)| > k) = f. What is
 exact: the closed-loop covariance (Lyapunov equation, recomputed from the recovered controller by
 :func:`voltage_statistics`); what is assumed: an ideal current loop (U as above) and a Gaussian U
