@@ -150,6 +150,11 @@ def test_acceptance_saturation_fractions(scheme, mode, capsys):
     assert c["supply_aware"] and e["supply_aware"]
     assert c["voltage_saturation_fraction"] <= 0.02
     assert e["voltage_saturation_fraction"] <= 0.25
+    # the Gaussian linear prediction is optimistic on class E: there the i_ref clamp acts ~10 % of
+    # the time (the force row's prediction) and the saturated episodes last longer than a linear
+    # loop's (docs/design-notes.md#supply-aware-design); measured 4.5-6x the prediction
+    assert e["voltage_saturation_fraction_predicted"] < e["voltage_saturation_fraction"] \
+        < 8 * e["voltage_saturation_fraction_predicted"]
     if mode == "paper":
         base = _simulate_json(["--scheme", scheme, *road, "--class", "E", "--speed", "60"], capsys)
         assert not base["supply_aware"] and base["voltage_saturation_fraction"] > 0.8
