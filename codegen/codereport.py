@@ -5,7 +5,8 @@ the design and its guarantee (and what is not guaranteed), the verification of t
 a traceability table from every coefficient in the shipped C to the entry of the discrete design
 it comes from and the steps that made it, the Q-format table (fixed point), the MISRA summary
 (the manifest's ``misra`` section when present), code sizes and stack per function (Cortex-M
-targets), where the PIL instruction counts come from, and optionally SIL back-to-back plots.
+targets), PIL instruction counts (the manifest's ``pil`` section, ``emit --report-pil``) and
+optionally SIL back-to-back plots.
 
 Rendered by :func:`report_html` from the manifest (so the report and the manifest cannot disagree)
 and the :class:`~codegen.discretize.DiscreteDesign`, with the Jinja2 template
@@ -19,6 +20,12 @@ machines, so the default report (and ``generated/``) has none; :func:`with_sil` 
 emit --report-sil``) compiles the emission with :mod:`codegen.sil`, runs it back to back with the
 Python reference on the bump and adds the section, naming the compiler and its version. Those bytes
 are reproducible on the same machine only.
+
+PIL section: likewise opt-in. :func:`with_pil` (``gen-controller emit --target cortex-m... --report-pil``)
+runs :func:`codegen.targets.pilrun.run_pil` (the emission on its QEMU board: outputs compared bit for
+bit with the host build and the bit-true model, instructions per step counted from QEMU's trace),
+records the result as the manifest's ``pil`` section, ships the PIL program and images under
+``pil/`` and re-renders the report from that manifest.
 """
 
 from __future__ import annotations
@@ -467,7 +474,10 @@ def sil_section(em, compiler: str = "gcc") -> dict:
         raise sil.SilError(f"the SIL section needs a float/double emission, not {em.precision}")
     dd = em.discrete
     t, y, ref = bump_inputs(dd)
-    lib = sil.load(em, compiler)
+    # the controller's own files: sil compiles every .c of a flat folder, and neither pil/ of
+    # --report-pil nor a Cortex-M target's startup and semihosting code is for the host
+    own = {k: v for k, v in em.files.items() if "/" not in k and k not in ("startup.c", "semihost.c")}
+    lib = sil.load(replace(em, files=own), compiler)
     c_out, _ = lib.upper().run(y)
     err = c_out - ref
     cc = sil.find_compiler(compiler)
@@ -563,6 +573,7 @@ def context(dd, precision: str, target: str, files: dict[str, bytes], manifest: 
     fx = m.get("fixedpoint")
     misra = m.get("misra")
     tb = m.get("target_build")
+    pil = m.get("pil")
     file_links = [{"name": n, "sha256": m["files"].get(n, "")} for n in sorted(files) if n != REPORT_NAME]
     file_links.append({"name": "manifest.json", "sha256": "(records the sha256 of every other file)"})
     return {
@@ -576,7 +587,7 @@ def context(dd, precision: str, target: str, files: dict[str, bytes], manifest: 
                                     for z in k_poles],
         "fig_freq": _freq_figure(dd), "fig_poles": _pole_figure(cl_poles, k_poles),
         "step_checks": checks, "cond": m["conditioning"], "fx": fx, "misra": misra, "tb": tb,
-        "sil": sil, "files": file_links, "shipped": sorted(files),
+        "sil": sil, "pil": pil, "files": file_links, "shipped": sorted(files),
     }
 
 
@@ -602,6 +613,23 @@ def add_report(files: dict[str, bytes], man: dict, dd, precision: str, target: s
     data = report_html(dd, precision, target, others, man, sil)
     files[REPORT_NAME] = data
     man["files"] = dict(sorted({**man["files"], REPORT_NAME: hashlib.sha256(data).hexdigest()}.items()))
+
+
+def with_pil(em, **kw):
+    """The emission with the PIL run on its Cortex-M target (``emit --report-pil``): the manifest's
+    ``pil`` section (:func:`codegen.targets.pilrun.run_pil`; ``kw`` goes to it), the files under
+    ``pil/`` (program, Makefile, images, expected output) and the report re-rendered."""
+    from .targets.pilrun import run_pil
+    section, shipped = run_pil(em, **kw)
+    man = em.manifest
+    man["pil"] = section
+    files = dict(em.files)
+    files.update(shipped)
+    man["files"] = dict(sorted({**man["files"],
+                                **{n: hashlib.sha256(b).hexdigest() for n, b in shipped.items()}}.items()))
+    add_report(files, man, em.discrete, em.precision, em.target)
+    files["manifest.json"] = (json.dumps(man, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+    return replace(em, files=files)
 
 
 def with_sil(em, compiler: str = "gcc"):

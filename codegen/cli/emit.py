@@ -42,6 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="add SIL back-to-back plots (the C compiled with gcc vs the Python reference on "
                         "the bump) to report.html; float/double only; the report then depends on this "
                         "machine's compiler")
+    p.add_argument("--report-pil", action="store_true",
+                   help="run the PIL on the --target's QEMU board (cortex-m4f or cortex-m0; needs "
+                        "qemu-system-arm and arm-none-eabi-gcc): instructions per step and the bit-exact "
+                        "comparison with the host build in report.html and manifest.json, the PIL "
+                        "program and images under pil/")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_config_argument(p)
     add_json_argument(p)
@@ -59,6 +64,18 @@ def run(args: argparse.Namespace) -> int:
     if args.report_sil and args.precision not in ("float", "double"):
         raise ConfigError("--report-sil", args.precision, "allowed with --precision float or double "
                                                           "(fixed point: the bit-true tests)")
+    if args.report_pil:  # the options and the tools, before the design
+        if args.target == "host":
+            raise ConfigError("--report-pil", args.target, "needs --target cortex-m4f or cortex-m0 (a QEMU board)")
+        if args.precision == "double":
+            raise ConfigError("--report-pil", args.precision, "allowed with --precision float, fixed16 or fixed32")
+        from ..errors import UserError
+        from ..targets.build import ToolMissing
+        from ..targets.pilrun import require_tools
+        try:
+            require_tools()
+        except ToolMissing as exc:
+            raise UserError(f"--report-pil: {exc}") from None
     prm = P.load(args.config)            # and before the heavy imports
     from ..emit import build
     design = None
@@ -86,6 +103,13 @@ def run(args: argparse.Namespace) -> int:
                    rate_upper=args.rate_upper, rate_lower=args.rate_lower, prewarp_hz=args.prewarp,
                    delay=args.delay, precision=args.precision, target=args.target,
                    realization=args.realization, design_envelope=args.design_envelope, design=design)
+    if args.report_pil:
+        from ..codereport import with_pil
+        with run.phase("pil", f"report.html: PIL on qemu-system-arm ({args.target})"):
+            em = with_pil(em)
+        if not em.manifest["pil"]["bit_exact"]:
+            run.warn("PIL: the target's outputs differ from the host build or the bit-true model "
+                     "(report.html section 8)")
     if args.report_sil:
         from ..codereport import with_sil
         from ..errors import UserError

@@ -8,7 +8,8 @@
 - :func:`run_qemu` runs an image with semihosting under a timeout and returns (status, stdout);
 - :func:`count_instructions` counts the guest instructions an image executes: QEMU with
   ``-icount shift=0`` and ``-singlestep`` logs one ``Trace`` line per executed instruction
-  (``-d exec,nochain``), exact and repeatable.
+  (``-d exec,nochain``; a line followed by "Stopped execution of TB chain" was not executed),
+  exact and repeatable.
 
 Missing tools raise :class:`ToolMissing` with what to install (tests fail with that message).
 """
@@ -274,11 +275,18 @@ def run_qemu(target: str, elf: str | Path, *, timeout: float = 60) -> tuple[int,
     return p.returncode, p.stdout.decode(errors="replace")
 
 
+# QEMU logs a block's ``Trace`` line before running it; when the instruction budget of -icount runs
+# out at that moment the block is not run ("Stopped execution of TB chain before ...") and is logged
+# again when it does run: such a Trace line is not an executed instruction
+STOPPED = b"Stopped execution of TB chain before "
+
+
 def count_instructions(target: str, elf: str | Path, *, timeout: float = 120) -> int:
     """Guest instructions executed by an image from reset to its semihosting exit.
 
     One translation block per instruction (-singlestep), no block chaining, every executed block
-    logged (-d exec,nochain): the count of ``Trace`` lines is the instruction count.
+    logged (-d exec,nochain): the count of ``Trace`` lines, less the blocks QEMU logged but stopped
+    before running (:data:`STOPPED`), is the instruction count.
     """
     with tempfile.TemporaryDirectory() as td:
         log = Path(td) / "exec.log"
@@ -294,6 +302,8 @@ def count_instructions(target: str, elf: str | Path, *, timeout: float = 120) ->
             for ln in fh:
                 if ln.startswith(b"Trace "):
                     n += 1
+                elif ln.startswith(STOPPED):
+                    n -= 1
         return n
 
 

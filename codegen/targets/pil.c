@@ -8,13 +8,46 @@
  *
  * Build modes: default = print (host: stdio; target: semihosting); -DPIL_BENCH_UPPER=N or
  * -DPIL_BENCH_CURRENT=N = run N steps of one function and print nothing (instruction counting);
- * with -DPIL_BENCH_BASELINE the same loop without the call.
+ * with -DPIL_BENCH_BASELINE the same loop without the call; -DPIL_COUNT = the print mode's loop
+ * over the whole sequence, the outputs stored to a volatile sink instead of printed (per-step
+ * instruction counts from QEMU's execution trace, codegen/targets/pilrun.py).
  */
 #include <stdint.h>
 #include <string.h>
 #include "pil_config.h"
 #include "pil_data.h"
 
+#if defined(PIL_COUNT)
+/* keeps every output observable: the calls and their results are not optimised away */
+volatile PIL_SIGNAL_T pil_sink;
+volatile uint32_t pil_status_sink;
+/* the number of upper samples run, read at run time: -DPIL_COUNT_N=k changes this datum only,
+ * not the code (a check runs the program cut after k and k + 1 samples) */
+#if !defined(PIL_COUNT_N)
+#define PIL_COUNT_N PIL_N_UPPER
+#endif
+volatile uint32_t pil_count_n = (uint32_t)PIL_COUNT_N;
+
+int main(void)
+{
+    PIL_UPPER_T up;
+    PIL_CURRENT_T cur;
+    uint32_t k, j;
+    const uint32_t n = pil_count_n < (uint32_t)PIL_N_UPPER ? pil_count_n : (uint32_t)PIL_N_UPPER;
+    PIL_UPPER_INIT(&up);
+    PIL_CURRENT_INIT(&cur);
+    for (k = 0u; k < n; ++k) {
+        const PIL_SIGNAL_T i_ref = PIL_UPPER_STEP(&up, pil_stroke[k], pil_body_velocity[k]);
+        pil_sink = i_ref;
+        pil_status_sink = (uint32_t)PIL_UPPER_FAULT(&up);
+        for (j = 0u; j < (uint32_t)PIL_RATIO; ++j) {
+            pil_sink = PIL_CURRENT_STEP(&cur, i_ref, pil_i_meas[k * PIL_RATIO + j]);
+            pil_status_sink = (uint32_t)PIL_CURRENT_SAT(&cur);
+        }
+    }
+    return 0;
+}
+#else
 #if !(defined(PIL_BENCH_UPPER) || defined(PIL_BENCH_CURRENT))
 #if defined(PIL_HOST)
 #include <stdio.h>
@@ -154,3 +187,4 @@ int main(void)
     return 0;
 }
 #endif
+#endif /* PIL_COUNT */
