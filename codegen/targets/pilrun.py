@@ -18,7 +18,8 @@
    are not counted. Worst, mean and least per part of the sequence (road stretch, extreme section).
 
 Missing tools raise :class:`~.build.ToolMissing` (one line naming what to install). The counts
-depend on the compiler version (recorded); the output comparison does not.
+depend on the compiler version (recorded); the output comparison does not. What the counts are and
+are not (measured over this sequence, instructions not cycles): docs/design-notes.md#pil-instruction-counts.
 """
 
 from __future__ import annotations
