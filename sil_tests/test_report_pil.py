@@ -115,13 +115,14 @@ def _calls_by_address(target: str, elf: Path, functions: list[str], log: Path) -
     return calls
 
 
-def _emit(tmp_path: Path, precision: str, target: str) -> Path:
+def _emit(tmp_path: Path, precision: str, target: str, capsys) -> tuple[Path, dict]:
     fc.require_tools("arm-none-eabi-gcc", "qemu-system-arm", "arm-none-eabi-nm", "make")
     out = tmp_path / f"{precision}-{target}"
+    capsys.readouterr()
     rc = _main(["emit", "--scheme", "S1", "--precision", precision, "--target", target, "--report-pil",
-                "--out", str(out)])
+                "--json", "--out", str(out)])
     assert rc == 0
-    return out
+    return out, json.loads(capsys.readouterr().out)
 
 
 def _check_links(out: Path, page: Page) -> None:
@@ -137,14 +138,15 @@ def _check_links(out: Path, page: Page) -> None:
 
 @pytest.mark.parametrize("precision,target", [pytest.param("fixed16", "cortex-m0", marks=pytest.mark.slow),
                                               ("float", "cortex-m4f")])
-def test_pil_section_counts_agree_with_independent_measurements(precision, target, tmp_path):
-    out = _emit(tmp_path, precision, target)
+def test_pil_section_counts_agree_with_independent_measurements(precision, target, tmp_path, capsys):
+    out, result = _emit(tmp_path, precision, target, capsys)
     html = (out / "report.html").read_text()
     page = Page(html)
     _check_links(out, page)
     assert f"PIL on {target}" in page.text_by_id["pil-target"]
     man = json.loads((out / "manifest.json").read_text())
     sec = man["pil"]
+    assert result["pil"]["counts"] == sec["counts"] and result["pil"]["bit_exact"] is sec["bit_exact"]
     qemu = subprocess.run(["qemu-system-arm", "--version"], capture_output=True, text=True).stdout.splitlines()[0]
     assert page.text_by_id["pil-qemu"] == sec["qemu"] == qemu
     # every shipped PIL file is linked, and its sha256 is in the manifest

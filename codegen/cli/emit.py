@@ -126,7 +126,11 @@ def run(args: argparse.Namespace) -> int:
     from ..emit import warnings
     for warn in warnings(em.manifest):
         run.warn(warn)
-    run.finish(emission_result(em), emission_line(args.out, em))
+    result = emission_result(em)
+    if args.report_pil:  # the counts and the comparison, as the manifest's pil section records them
+        sec = em.manifest["pil"]
+        result["pil"] = {k: sec[k] for k in ("target", "qemu", "compiler", "bit_exact", "comparisons", "counts")}
+    run.finish(result, emission_line(args.out, em))
     return 0
 
 

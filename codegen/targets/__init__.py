@@ -10,7 +10,8 @@ Each Cortex-M target is a QEMU board with semihosting, so the same image runs in
 The toolchain (gcc-arm-none-eabi + libnewlib-arm-none-eabi) ships no Cortex-M startup code or linker
 script; the ones here (``startup.c``, ``semihost.c``, ``cortex-m.ld.in``) are part of the project.
 :func:`build_files` returns them, with a Makefile, for an emission; :mod:`.build` compiles, measures
-(size, stack) and runs images; :mod:`.pil` is the processor-in-the-loop harness.
+(size, stack) and runs images; :mod:`.pil` is the processor-in-the-loop harness and :mod:`.pilrun`
+runs it for one emission (``emit --report-pil``: bit-exact outputs and instructions per step).
 """
 
 from __future__ import annotations
