@@ -60,26 +60,33 @@ def _key(files: dict[str, bytes]) -> str:
 def emissions() -> dict[str, dict]:
     """{label: C files}: for every precision and target the C of S1, S2 and S3 together (their
     symbols carry the scheme, so they link into one program and are checked as one), groups
-    that differ only in the header line naming the target dropped; and the Cortex-M support C."""
+    that differ only in the header line naming the target dropped; and the Cortex-M support C.
+
+    A second group ("undamped_", S2 and S3 designed with the disk alone, no minimum damping) keeps
+    the code paths the packaged designs no longer take in the check: S2's 22 s mode needs int32/int64
+    blocks in fixed16, S3's two adjacent real poles are paired on the host
+    (docs/design-notes.md#min-damping)."""
     prm = P.load(None)
-    groups: dict[tuple[str, str], dict] = {}
-    for s in SCHEMES:
-        dd = emit._as_emitted(emit.discrete_design(prm, s, mode="paper"))
-        plans = {p: plan_fixed(dd, p) for p in ("fixed16", "fixed32")}
-        for p in emit.PRECISIONS:
-            for t in TARGETS:
-                if p in plans:   # the closed-loop deviation figure is not part of the C
-                    files = render_fixed(dd, p, t, plan=plans[p], deviation=False)
-                else:
-                    files = emit.render_float(dd, p, t)
-                groups.setdefault((p, t), {}).update(_c_files(files))
+    undamped = P.override(prm, "design.pole_region", min_damping_ratio=0.0)
+    groups: dict[tuple[str, str, str], dict] = {}
+    for variant, vprm, schemes in (("", prm, SCHEMES), ("undamped_", undamped, ("S2", "S3"))):
+        for s in schemes:
+            dd = emit._as_emitted(emit.discrete_design(vprm, s, mode="paper"))
+            plans = {p: plan_fixed(dd, p) for p in ("fixed16", "fixed32")}
+            for p in emit.PRECISIONS:
+                for t in TARGETS:
+                    if p in plans:   # the closed-loop deviation figure is not part of the C
+                        files = render_fixed(dd, p, t, plan=plans[p], deviation=False)
+                    else:
+                        files = emit.render_float(dd, p, t)
+                    groups.setdefault((variant, p, t), {}).update(_c_files(files))
     out: dict[str, dict] = {}
     seen: set[str] = set()
-    for (p, t), files in groups.items():
+    for (variant, p, t), files in groups.items():
         k = _key(files)
         if k not in seen:
             seen.add(k)
-            out[f"{p}_{t}"] = files
+            out[f"{variant}{p}_{t}"] = files
     out["cortex-m-support"] = {n: data_text(n).encode() for n in TARGET_FILES}
     return out
 
@@ -142,7 +149,9 @@ def test_every_generated_controller_file_is_covered(emissions):
             assert any(n.startswith(f"regen_{s.lower()}") and n.endswith(".c") for n in files), (p, s)
     assert set(emissions["cortex-m-support"]) == set(TARGET_FILES)
     # float C differs by target (fmaf on the M4F, paired real poles on the host): three variants
-    assert {lab for lab in labels if lab.startswith("float_")} == {f"float_{t}" for t in TARGETS}
+    # where a design has adjacent real poles (undamped S3), two for the packaged designs
+    assert {lab for lab in labels if lab.startswith("undamped_float_")} == {f"undamped_float_{t}" for t in TARGETS}
+    assert {lab for lab in labels if lab.startswith("float_")} == {"float_host", "float_cortex-m4f"}
 
 
 def test_no_mandatory_or_required_finding(findings):

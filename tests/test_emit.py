@@ -153,15 +153,20 @@ def test_templates_found():
 
 
 def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():
-    """S3 has two real poles (x0, x1) and one complex pair: in float on the host their rows also
-    multiply the zero coupling (so every row has the same shape and vectorizes, bench/codegen.py);
-    double and S1's two complex pairs keep the structural zeros out."""
-    dd = _em("S3").discrete
+    """S3 designed with the disk alone (no minimum damping) has two real poles (x0, x1) next to each
+    other and one complex pair: in float on the host their rows also multiply the zero coupling (so
+    every row has the same shape and vectorizes, bench/codegen.py); double and S1's two complex pairs
+    keep the structural zeros out. (The packaged S3 orders real, pair, real by |z|: nothing to pair.)"""
+    prm = P.override(P.load(None), "design.pole_region", min_damping_ratio=0.0)
+    em3, ed3 = build(prm, "S3"), build(prm, "S3", precision="double")
+    dd = em3.discrete
     assert dd.Ad[0, 1] == 0.0 and dd.Ad[1, 0] == 0.0 and dd.Ad[2, 3] != 0.0
-    f3 = _em("S3").files["regen_s3_upper.c"].decode()
+    f3 = em3.files["regen_s3_upper.c"].decode()
     assert "(AD[0][0] * x0) + (AD[0][1] * x1);" in f3 and "(AD[1][0] * x0) + (AD[1][1] * x1);" in f3
     assert "AD[0][2]" not in f3 and "AD[2][0]" not in f3
-    d3 = _em("S3", "double").files["regen_s3_upper.c"].decode()
+    p3 = _em("S3").files["regen_s3_upper.c"].decode()   # packaged: no adjacent real poles, no pairing
+    assert "AD[0][1]" not in p3 and "AD[1][0]" not in p3
+    d3 = ed3.files["regen_s3_upper.c"].decode()
     assert "AD[0][1]" not in d3 and "AD[1][0]" not in d3 and "(AD[0][0] * x0);" in d3
     assert "AD[0][2]" not in _em("S1").files["regen_s1_upper.c"].decode()
 

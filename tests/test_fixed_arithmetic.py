@@ -29,7 +29,11 @@ LOOSENESS = 5.0
 
 @functools.lru_cache(maxsize=None)
 def _dd(scheme):
+    """Discrete packaged design; "S2-undamped": S2 synthesized with the disk alone (no minimum
+    damping), which keeps a closed-loop pair at damping 3.6e-5 (docs/design-notes.md#min-damping)."""
     from codegen.emit import discrete_design
+    if scheme == "S2-undamped":
+        return discrete_design(P.override(P.load(None), "design.pole_region", min_damping_ratio=0.0), "S2")
     return discrete_design(P.load(None), scheme)
 
 
@@ -75,7 +79,7 @@ def _slowest(scheme):
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-CASES = [("S1", "fixed16"), ("S3", "fixed16"), ("S1", "fixed32"), ("S3", "fixed32"),
+CASES = [("S1", "fixed16"), ("S3", "fixed16"), ("S1", "fixed32"), ("S3", "fixed32"), ("S2", "fixed32"),
          pytest.param("S2", "fixed16", marks=pytest.mark.slow)]
 
 
@@ -86,7 +90,7 @@ def test_bound_meets_target_holds_and_is_tight_on_worst_case_inputs(scheme, prec
     i_max = _dd(scheme).current_loop.i_max
     assert bound <= TARGETS[precision] * i_max
     assert p.checks["i_ref_error_bound_met"] and "warning" not in p.checks
-    # long enough for the slowest mode to settle (S2: |z| 0.99997, 1 / (1 - |z|) = 31 000 samples)
+    # long enough for the slowest mode to settle (4 time constants of the largest |z|)
     n = int(min(4.0 / (1.0 - _slowest(scheme)), 130_000)) + 400
     ys = _worst_inputs(scheme, p, n)
     measured = max(_measured(scheme, p, ys), _measured(scheme, p, -ys))
@@ -96,16 +100,18 @@ def test_bound_meets_target_holds_and_is_tight_on_worst_case_inputs(scheme, prec
 
 
 @pytest.mark.slow
-def test_s2_fixed32_bound_no_worse_than_plain_and_flagged():
-    """fixed32 S2 keeps a bound no worse than plain arithmetic (split scaling of the inputs); the
-    1e-4 x i_max target needs a wider-than-32-bit slow block (not available), so it is reported
-    as not met, with a warning."""
-    auto, plain = _plan("S2", "fixed32"), _plan("S2", "fixed32", "plain")
+def test_undamped_s2_fixed32_bound_no_worse_than_plain_and_flagged():
+    """S2 without the minimum damping: fixed32 keeps a bound no worse than plain arithmetic (split
+    scaling of the inputs); the 1e-4 x i_max target would need a wider-than-32-bit slow block (not
+    available), so it is reported as not met, with a warning. The packaged (damped) S2 meets it."""
+    auto, plain = _plan("S2-undamped", "fixed32"), _plan("S2-undamped", "fixed32", "plain")
     assert auto.checks["i_ref_error_bound_A"] <= plain.checks["i_ref_error_bound_A"]
     assert not auto.checks["i_ref_error_bound_met"] and "target" in auto.checks["warning"]
+    assert _plan("S2", "fixed32").checks["i_ref_error_bound_met"]
 
 
-@pytest.mark.parametrize("scheme", ["S1", pytest.param("S2", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("scheme", ["S1", pytest.param("S2", marks=pytest.mark.slow),
+                                    pytest.param("S2-undamped", marks=pytest.mark.slow)])
 def test_plain_arithmetic_brings_the_warning_back(scheme):
     """Forcing the coarse setting (every block plain) gives the pre-issue-13 bounds and the emit
     warning; the default emission of the same design has none."""
@@ -114,13 +120,13 @@ def test_plain_arithmetic_brings_the_warning_back(scheme):
 
     def plan_warnings(p):
         files = fp.render_fixed(_dd(scheme), "fixed16", plan=p, deviation=False)
-        js = json.loads(files[f"{fp.prefix_for('fixed16', scheme)}_plan.json"])
+        js = json.loads(files[f"{fp.prefix_for('fixed16', scheme[:2])}_plan.json"])
         return warnings({"fixedpoint": js})
     plain = _plan(scheme, "fixed16", "plain")
     assert plain.checks["i_ref_error_bound_A"] > TARGETS["fixed16"] * i_max
     w = plan_warnings(plain)
     assert len(w) == 1 and "guaranteed i_ref error" in w[0]
-    if scheme == "S2":
+    if scheme == "S2-undamped":   # the 22 s mode accumulates the rounding of every sample
         assert plain.checks["i_ref_error_bound_A"] > i_max and "exceeds i_max" in w[0]
     assert plan_warnings(_plan(scheme, "fixed16")) == []
 

@@ -211,7 +211,7 @@ def test_recovered_power_recomputed_from_the_series_and_pinned_for_s1(prm):
     term = float(np.sum((-U[:-1] * I[:-1] + -U[:-1] * I[1:]) / 2 * np.diff(t))) / T
     mag = L * (I[-1] ** 2 - I[0] ** 2) / 2 / T
     assert m["avg_power_regen_w"] == pytest.approx(term + mag, rel=0.01)
-    assert round(m["avg_power_regen_w"], 1) == 11.2
+    assert round(m["avg_power_regen_w"], 1) == 11.3   # the packaged S1 (minimum damping 0.05, docs/design-notes.md#min-damping)
 
 
 # ---- atomic writes ----------------------------------------------------------------------------------

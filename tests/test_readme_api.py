@@ -4,6 +4,7 @@ and what it writes is what the command line writes for the same design."""
 from __future__ import annotations
 
 import re
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -28,7 +29,9 @@ def test_readme_python_api_example_runs(tmp_path):
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()
-    assert lines[0].startswith("gamma 8.86129") and "peak body acceleration" in lines[-1], proc.stdout
+    # the gamma recorded in the packaged design file, read here as plain JSON
+    recorded = json.loads((ROOT / "codegen" / "data" / "designs" / "S1.json").read_text())["gamma"]
+    assert lines[0].startswith(f"gamma {recorded:.6g}") and "peak body acceleration" in lines[-1], proc.stdout
     # the folder the example wrote is the default emission of S1 (= generated/S1, the packaged design)
     out = tmp_path / "out" / "S1"
     ours = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
