@@ -239,3 +239,30 @@ def test_scs_is_selectable_and_judged_by_the_independent_check(default_params):
         with pytest.raises(VerificationError) as ei:
             synthesize(prm, "S1", "hinf")
         assert "\n" not in str(ei.value)
+
+
+@pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
+def test_packaged_designs_have_the_minimum_damping_and_synth_json_reports_it(default_params, scheme):
+    """Issue 10 item 4: every closed-loop pole of the paper-mode designs has damping ratio >= 0.05
+    (the default design.pole_region.min_damping_ratio), recomputed here from python-control's LFT of
+    the packaged controller; `synth --json` reports the same figure for its fresh synthesis."""
+    import json
+    import subprocess
+    import sys
+
+    from codegen import designs
+    d = designs.design_for(default_params, scheme)
+    cl, _ = lft_closed_loop(default_params, scheme, d.controller)
+    poles = np.linalg.eigvals(np.asarray(cl.A))
+    zeta = float(np.min(-poles.real / np.abs(poles)))
+    # the sector LMI holds with the solver's 1e-9 feasibility margin; 1e-6 covers the eigenvalue
+    # computation of this well-conditioned 8x8 closed loop
+    assert zeta >= 0.05 * (1 - 1e-6)
+    out = subprocess.run([sys.executable, "-m", "codegen", "synth", "--scheme", scheme, "--json"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    js = json.loads(out)
+    assert js["pole_region"]["min_damping_ratio"] == 0.05
+    assert js["min_damping_ratio"] >= 0.05 * (1 - 1e-6)
+    # fresh synthesis and packaged design reach the same optimum in gamma; their damping agrees to
+    # the 10 digits the packaged controller keeps, through the pole sensitivity (1e-3 relative)
+    assert js["min_damping_ratio"] == pytest.approx(zeta, rel=1e-3)
