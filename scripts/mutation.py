@@ -1,46 +1,66 @@
 #!/usr/bin/env python3
-"""Curated mutation testing of regen-suspension-codegen.
+"""Curated mutation testing of regen-suspension-codegen, fanned out on dask.distributed.
 
-Each mutant is one (or a few) exact textual replacements in one file, with what it breaks. For each
-mutant the harness
+Each mutant is one (or a few) exact textual replacements in one file, with what it breaks. The
+harness
 
-0. checks the baseline: the unmutated snapshot, regenerated, passes every mapped test file (else
-   a failing test would "kill" mutants);
-1. copies the repository (without .git and caches) to a temporary folder and applies the mutant;
-2. regenerates ``generated/`` there from the mutated code (``python -m codegen``), so that the
-   byte comparison with committed output cannot be what kills it (if the generator itself refuses
-   to run, e.g. because its own verification rejects the mutated design, the mutant counts as
-   killed "by generation");
-3. runs the test files mapped to the mutant with ``pytest -x`` (stop at the first failure); a
-   survivor of those is run again on the whole fast tier (``-m "not slow"``) unless
-   ``--no-fallback``.
+0. takes one snapshot of the checkout (tracked and untracked, not ignored, files; uncommitted edits
+   included) as a tar archive, which every dask worker unpacks, so workers need no shared folder;
+1. baseline: unpacks the snapshot, regenerates ``generated/`` and runs every recorded killing test
+   (``scripts/mutation-killers.json``) on the unmutated code: a test that fails anyway would give
+   false kills. A mutant killed by a test outside that set has the test re-run on the unmutated
+   snapshot at the end; a kill whose test also fails there is not counted;
+2. per mutant, on a worker: unpacks the snapshot, applies the mutant, regenerates ``generated/``
+   from the mutated code (``python -m codegen``), so that the byte comparison with committed output
+   cannot be what kills it (if the generator itself refuses, e.g. because a packaged design no
+   longer verifies, the mutant counts as killed "by generation"); then runs, each with ``pytest -x``
+   (stop at the first failing test):
 
-It prints one line per mutant, the score and the survivors (with the reason recorded in
-``SURVIVOR_REASONS`` when one is known), and writes a JSON report (``--report``).
+   a. the mutant's recorded killing tests (node ids, from the last run), so the test that killed it
+      last time runs first and a kill costs one short pytest run;
+   b. if they pass: the test files mapped to the mutant (the killing tests deselected);
+   c. if those pass too: the whole fast tier (``-m "not slow" tests sil_tests``), unless
+      ``--no-fallback``; only survivors of (a) and (b) get here.
+
+   ``--record-killers`` writes the killing test of each mutant back to the killers file, so the
+   next run starts with it. A stale node id (a renamed test) is dropped by the baseline with a
+   warning; the mutant then falls back to its mapped files.
+
+It prints one line per mutant, the score, the survivors (with the reason recorded in
+``SURVIVOR_REASONS``), the duration and the load average, and writes a JSON report (``--report``).
+
+Fan-out: a dask ``LocalCluster`` of ``--workers`` processes (one thread each) by default, or an
+existing cluster with ``--scheduler tcp://host:8786`` (its workers need this project's Python
+environment: pytest, gcc/clang, the package's dependencies), or ``--scheduler synchronous`` (in this
+process, one mutant at a time), as ``gen-controller campaign`` does (codegen/campaign.py).
 
 Usage::
 
-    python scripts/mutation.py                 # all mutants, 2 at a time
-    python scripts/mutation.py --list          # the mutants, and a check that each applies once
-    python scripts/mutation.py --only fixed-si-voltage-scale,kaw-halved --jobs 1
+    python scripts/mutation.py --report mutation.json     # all mutants, 2 workers
+    python scripts/mutation.py --list                     # the mutants, and a check that each applies once
+    python scripts/mutation.py --only fixed-si-voltage-scale,kaw-halved --workers 1
 """
 
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
+import datetime
+import io
 import json
 import os
-import shutil
+import re
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+KILLERS = ROOT / "scripts" / "mutation-killers.json"
 IND = "tests/test_independent_checks.py"
+PYTEST = ["-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-rfE"]
 
 
 @dataclass(frozen=True)
@@ -75,7 +95,8 @@ MUTANTS: list[Mutant] = [
       "X, Y coupling LMI [[X, I], [I, Y]] > 0 dropped", ["tests/test_synthesis.py"]),
     M("lmi-peak-corner-doubled", "codegen/synthesis/lmi.py",
       "[R, S, corner * np.eye(nc)]]))", "[R, S, 2 * corner * np.eye(nc)]]))",
-      "lumped peak constraint twice as loose (paper mode)", ["tests/test_synthesis.py", "tests/test_designs.py"]),
+      "lumped peak constraint twice as loose (paper mode)",
+      ["tests/test_synthesis.py", "tests/test_designs.py", "tests/test_cli_emit.py"]),
     M("hinf-bisection-coarse", "codegen/synthesis/verify.py", "        g = (1 + 2 * rtol) * lb",
       "        g = (1 + 2e-2) * lb", "H-infinity norm only to 2 % (may under-report)", ["tests/test_synthesis.py"]),
     M("gh2-scaled", "codegen/synthesis/verify.py",
@@ -242,17 +263,35 @@ MUTANTS: list[Mutant] = [
 #   tree-no-restore       tests/test_independent_checks.py::test_failed_swap_of_a_tree_restores_the_old_tree
 SURVIVOR_REASONS: dict[str, str] = {}
 
-IGNORE = shutil.ignore_patterns(".git", "__pycache__", "*.pyc", ".pytest_cache", "build", "*.egg-info",
-                                ".mutation")
+# Left out of the snapshot (caches and build output; .git is never listed by git ls-files).
+SKIP_PARTS = {"__pycache__", ".pytest_cache", "build", ".mutation"}
 
 
-def check_applies(m: Mutant) -> str | None:
-    text = (ROOT / m.file).read_text()
+def check_applies(m: Mutant, root: Path = ROOT) -> str | None:
+    text = (root / m.file).read_text()
     for old, _ in m.edits:
         n = text.count(old)
         if n != 1:
             return f"{m.id}: snippet occurs {n} times in {m.file}: {old[:60]!r}"
     return None
+
+
+def snapshot(root: Path = ROOT) -> bytes:
+    """The checkout's files (tracked and untracked, not ignored) as an uncompressed tar archive."""
+    out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=root,
+                         capture_output=True, check=True).stdout.decode()
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for rel in sorted(set(filter(None, out.split("\0")))):
+            p = root / rel
+            if p.is_file() and not SKIP_PARTS.intersection(Path(rel).parts) and not rel.endswith(".pyc"):
+                tar.add(p, arcname=rel, recursive=False)
+    return buf.getvalue()
+
+
+def _unpack(archive: bytes, dest: Path) -> None:
+    with tarfile.open(fileobj=io.BytesIO(archive), mode="r") as tar:
+        tar.extractall(dest, filter="data")
 
 
 def _env(copy: Path) -> dict:
@@ -261,78 +300,171 @@ def _env(copy: Path) -> dict:
     return env
 
 
-def run_mutant(m: Mutant, base: Path, workdir: Path, fallback: bool, timeout: float) -> dict:
-    t0 = time.monotonic()
-    copy = Path(tempfile.mkdtemp(prefix=f"{m.id}.", dir=workdir))
-    try:
-        shutil.copytree(base, copy, dirs_exist_ok=True)
-        f = copy / m.file
-        text = f.read_text()
-        for old, new in m.edits:
-            text = text.replace(old, new, 1)
-        f.write_text(text)
-        env = _env(copy)
-        gen = subprocess.run([sys.executable, "-m", "codegen"], cwd=copy, env=env, capture_output=True,
-                             text=True, timeout=timeout)
-        if gen.returncode != 0:
-            last = (gen.stderr.strip().splitlines() or ["?"])[-1]
-            return {"id": m.id, "killed": True, "by": f"generation (exit {gen.returncode}): {last[:160]}",
-                    "seconds": time.monotonic() - t0}
-        base = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts="]
-        r = subprocess.run(base + list(m.tests), cwd=copy, env=env, capture_output=True, text=True,
-                           timeout=timeout)
-        if r.returncode not in (0, 5):
-            return {"id": m.id, "killed": True, "by": _first_failure(r.stdout) or f"pytest exit {r.returncode}",
-                    "seconds": time.monotonic() - t0}
-        if fallback:
-            r = subprocess.run(base + ["-m", "not slow", "tests", "sil_tests"], cwd=copy, env=env,
-                               capture_output=True, text=True, timeout=4 * timeout)
-            if r.returncode not in (0, 5):
-                return {"id": m.id, "killed": True,
-                        "by": "fast tier: " + (_first_failure(r.stdout) or f"pytest exit {r.returncode}"),
-                        "seconds": time.monotonic() - t0}
-        return {"id": m.id, "killed": False, "by": None, "seconds": time.monotonic() - t0}
-    except subprocess.TimeoutExpired:
-        return {"id": m.id, "killed": True, "by": "timeout (counted as killed: the tests hang)",
-                "seconds": time.monotonic() - t0}
-    finally:
-        shutil.rmtree(copy, ignore_errors=True)
-
-
-def baseline(sel, base: Path, timeout: float) -> str | None:
-    """Regenerate and run every mapped test file on the unmutated snapshot: a mutant "killed" by a
-    test that fails anyway would be a false kill."""
-    env = _env(base)
-    gen = subprocess.run([sys.executable, "-m", "codegen"], cwd=base, env=env, capture_output=True, text=True,
-                         timeout=timeout)
-    if gen.returncode != 0:
-        return f"generation exit {gen.returncode}: {gen.stderr.strip()[-300:]}"
-    files = sorted({t for m in sel for t in m.tests})
-    r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=",
-                        *files], cwd=base, env=env, capture_output=True, text=True, timeout=6 * timeout)
-    if r.returncode != 0:
-        return _first_failure(r.stdout) or r.stdout[-500:]
-    return None
-
-
-def _first_failure(out: str) -> str | None:
+def _failures(out: str) -> list[str]:
+    """Node ids of the FAILED/ERROR lines of pytest's short summary (``-rfE``)."""
+    ids = []
     for line in out.splitlines():
-        if line.startswith(("FAILED ", "ERROR ")):
-            return line[:200]
-    return None
+        m = re.match(r"(FAILED|ERROR) (\S+?)(?: - .*)?$", line)
+        if m:
+            ids.append(m.group(2))
+    return ids
+
+
+def _pytest(copy: Path, args: list[str], timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *PYTEST, *args], cwd=copy, env=_env(copy), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _regenerate(copy: Path, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "codegen"], cwd=copy, env=_env(copy), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, timeout: float) -> dict:
+    """One mutant on a worker (``m`` is :class:`Mutant` as a dict): unpack, mutate, regenerate, test."""
+    t0 = time.monotonic()
+    res = {"id": m["id"], "killed": False, "by": None, "stage": None, "killer": None, "host": os.uname().nodename}
+    with tempfile.TemporaryDirectory(prefix=f"mutation.{m['id']}.") as tmp:
+        copy = Path(tmp)
+        try:
+            _unpack(archive, copy)
+            f = copy / m["file"]
+            text = f.read_text()
+            for old, new in m["edits"]:
+                if text.count(old) != 1:
+                    res.update(by=f"error: snippet does not occur once in {m['file']}", killed=False,
+                               stage="apply")
+                    return dict(res, seconds=time.monotonic() - t0)
+                text = text.replace(old, new, 1)
+            f.write_text(text)
+            gen = _regenerate(copy, timeout)
+            if gen.returncode != 0:
+                last = (gen.stderr.strip().splitlines() or ["?"])[-1].replace(tmp, "<tmp>")
+                res.update(killed=True, stage="generation", by=f"generation (exit {gen.returncode}): {last[:160]}")
+                return dict(res, seconds=time.monotonic() - t0)
+            deselect = [a for k in killers for a in ("--deselect", k)]
+            stages = [("killer", killers), ("mapped", [*m["tests"], *deselect])]
+            if fallback:
+                stages.append(("fast tier", ["-m", "not slow", "tests", "sil_tests", *deselect,
+                                             *[a for t in m["tests"] for a in ("--deselect", t)]]))
+            for stage, args in stages:
+                if not args or args == deselect:
+                    continue
+                r = _pytest(copy, args, timeout if stage != "fast tier" else 4 * timeout)
+                if stage == "killer" and r.returncode in (4, 5):
+                    continue                  # a node id no longer collected: the mapped files decide
+                if r.returncode not in (0, 5):
+                    fail = _failures(r.stdout)
+                    res.update(killed=True, stage=stage, killer=fail[0] if fail else None,
+                               by=(f"{stage}: " if stage == "fast tier" else "") + (
+                                   f"FAILED {fail[0]}" if fail else f"pytest exit {r.returncode}"))
+                    break
+        except subprocess.TimeoutExpired:
+            res.update(killed=True, stage="timeout", by="timeout (counted as killed: the tests hang)")
+    return dict(res, seconds=time.monotonic() - t0)
+
+
+def baseline(archive: bytes, killers: dict[str, list[str]], timeout: float, base: Path) -> tuple[str | None, set]:
+    """Unpack the unmutated snapshot into ``base``, regenerate, and run every killing test there.
+
+    Returns (error or None, the node ids that passed). Stale ids (no longer collected) are dropped
+    from ``killers`` in place, with a warning."""
+    _unpack(archive, base)
+    gen = _regenerate(base, timeout)
+    if gen.returncode != 0:
+        return f"generation exit {gen.returncode}: {gen.stderr.strip()[-300:]}", set()
+    ids = sorted({k for ks in killers.values() for k in ks})
+    while ids:
+        r = subprocess.run([sys.executable, *PYTEST[:2], "-q", "-p", "no:cacheprovider", "-o", "addopts=",
+                            "-rfE", *ids], cwd=base, env=_env(base), capture_output=True, text=True,
+                           timeout=6 * timeout)
+        if r.returncode == 4:
+            gone = re.findall(r"ERROR: not found: (\S+)", r.stdout + r.stderr)
+            stale = {i for i in ids for g in gone if str(base / i.split("::")[0]) == g.split("::")[0]
+                     and i.split("::")[1].split("[")[0] == g.split("::")[-1].split("[")[0]}
+            if not stale:
+                return f"pytest exit 4: {(r.stdout + r.stderr)[-300:]}", set()
+            print(f"baseline: stale killing test id(s) dropped: {', '.join(sorted(stale))}", file=sys.stderr)
+            for ks in killers.values():
+                ks[:] = [k for k in ks if k not in stale]
+            ids = [i for i in ids if i not in stale]
+            continue
+        if r.returncode != 0:
+            return "unmutated checkout fails: " + (", ".join(_failures(r.stdout)) or r.stdout[-500:]), set()
+        break
+    return None, set(ids)
+
+
+def confirm(base: Path, ids: set[str], timeout: float) -> set[str]:
+    """Those of ``ids`` that fail on the unmutated snapshot (their kills are no evidence)."""
+    if not ids:
+        return set()
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-rfE",
+                        *sorted(ids)], cwd=base, env=_env(base), capture_output=True, text=True,
+                       timeout=6 * timeout)
+    return set(_failures(r.stdout)) if r.returncode != 0 else set()
+
+
+def fan_out(fn, items: list, args: tuple, scheduler: str | None, workers: int, on_result) -> None:
+    """``fn(item[0], args[0], *item[1:], *args[1:])`` for every item on dask.distributed; ``on_result``
+    gets each result as it ends. ``args[0]`` (the snapshot, bytes) is scattered once to every worker."""
+    if scheduler == "synchronous":
+        import dask
+        for item in items:
+            task = dask.delayed(fn, pure=False)(item[0], args[0], *item[1:], *args[1:])
+            on_result(dask.compute(task, scheduler="synchronous")[0])
+        return
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        cluster = None
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SystemExit(f"--scheduler: {scheduler!r} unreachable within 10 s ({type(exc).__name__}); "
+                             "allowed tcp://host:port of a running dask scheduler, or 'synchronous'") from None
+    try:
+        big = client.scatter(args[0], broadcast=True)
+        futs = [client.submit(fn, item[0], big, *item[1:], *args[1:], pure=False, key=f"mutant-{item[0]['id']}")
+                for item in items]
+        for fut in as_completed(futs):
+            on_result(fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def load_killers(path: Path = KILLERS) -> dict[str, list[str]]:
+    if not path.exists():
+        return {}
+    data = json.loads(path.read_text())
+    return {k: list(v) for k, v in data.get("killers", {}).items()}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--list", action="store_true", help="list the mutants and check they apply, then exit")
     ap.add_argument("--only", default="", help="comma-separated mutant ids")
-    ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (default 2)")
+    ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    ap.add_argument("--scheduler", metavar="ADDRESS", help="tcp://host:8786 of an existing dask scheduler, or "
+                    "'synchronous' (in this process); default: a LocalCluster of --workers processes")
     ap.add_argument("--no-fallback", action="store_true", help="do not rerun survivors on the fast tier")
-    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per pytest run")
+    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per pytest run (default 600)")
     ap.add_argument("--skip-baseline", action="store_true",
-                    help="do not first check that the unmutated checkout passes the mapped tests")
+                    help="do not first check that the unmutated checkout passes the killing tests")
     ap.add_argument("--report", default="", help="write the results as JSON to this file")
+    ap.add_argument("--record-killers", action="store_true",
+                    help=f"write each mutant's killing test to {KILLERS.relative_to(ROOT)} (run first next time)")
     args = ap.parse_args(argv)
+    if args.workers < 1:
+        print(f"--workers: {args.workers}; allowed an integer >= 1", file=sys.stderr)
+        return 2
 
     bad = [e for e in (check_applies(m) for m in MUTANTS) if e]
     if bad:
@@ -340,12 +472,17 @@ def main(argv=None) -> int:
         return 2
     ids = [m.id for m in MUTANTS]
     assert len(set(ids)) == len(ids), "duplicate mutant ids"
+    killers = load_killers()
+    unknown = set(killers) - set(ids)
+    if unknown:
+        print(f"{KILLERS.name}: unknown mutant(s) {', '.join(sorted(unknown))}", file=sys.stderr)
+        return 2
     sel = MUTANTS
     if args.only:
         want = set(args.only.split(","))
         unknown = want - set(ids)
         if unknown:
-            print(f"--only: unknown mutant(s) {', '.join(sorted(unknown))}", file=sys.stderr)
+            print(f"--only: unknown mutant(s) {', '.join(sorted(unknown))}; allowed ids from --list", file=sys.stderr)
             return 2
         sel = [m for m in MUTANTS if m.id in want]
     if args.list:
@@ -354,28 +491,44 @@ def main(argv=None) -> int:
         print(f"{len(sel)} mutants ({sum(m.named for m in sel)} named in issue 14), all apply exactly once")
         return 0
 
-    workdir = Path(tempfile.mkdtemp(prefix="mutation."))
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    load0 = os.getloadavg()
     t0 = time.monotonic()
-    results = []
-    try:
-        # one snapshot of the checkout for the whole run (later edits to it do not leak in)
-        base = workdir / "base"
-        shutil.copytree(ROOT, base, ignore=IGNORE)
+    archive = snapshot()
+    killers = {m.id: list(killers.get(m.id, [])) for m in sel}
+    results: list[dict] = []
+    with tempfile.TemporaryDirectory(prefix="mutation.base.") as tmp:
+        base = Path(tmp)
+        passed: set[str] = set()
+        t_base = 0.0
         if not args.skip_baseline:
-            err = baseline(sel, base, args.timeout)
+            err, passed = baseline(archive, killers, args.timeout, base)
+            t_base = time.monotonic() - t0
             if err:
-                print(f"baseline: the unmutated checkout fails its own mapped tests: {err}", file=sys.stderr)
+                print(f"baseline: {err}", file=sys.stderr)
                 return 2
-            print(f"baseline: unmutated checkout passes its mapped tests ({time.monotonic() - t0:.0f} s)", flush=True)
-        with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as ex:
-            futs = {ex.submit(run_mutant, m, base, workdir, not args.no_fallback, args.timeout): m for m in sel}
-            for fut in concurrent.futures.as_completed(futs):
-                r = fut.result()
-                results.append(r)
-                tag = "killed  " if r["killed"] else "SURVIVED"
-                print(f"{tag} {r['id']:34s} {r['seconds']:6.1f} s  {r['by'] or ''}", flush=True)
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
+            print(f"baseline: unmutated snapshot regenerated, its {len(passed)} killing tests pass "
+                  f"({t_base:.0f} s)", flush=True)
+
+        def show(r):
+            results.append(r)
+            tag = "killed  " if r["killed"] else "SURVIVED"
+            print(f"{tag} {r['id']:34s} {r['seconds']:6.1f} s  {r['by'] or ''}", flush=True)
+
+        items = [(dict(asdict(m), edits=[list(e) for e in m.edits], tests=list(m.tests)), killers[m.id])
+                 for m in sel]
+        fan_out(run_mutant, items, (archive, not args.no_fallback, args.timeout), args.scheduler, args.workers,
+                show)
+        # a kill by a test the baseline did not run counts only if that test passes unmutated
+        new = {r["killer"] for r in results if r["killed"] and r["killer"] and r["killer"] not in passed}
+        if new and not args.skip_baseline:
+            bad = confirm(base, new, args.timeout)
+            for r in results:
+                if r["killer"] in bad:
+                    r.update(killed=False, by=f"not counted: {r['killer']} fails on the unmutated snapshot too")
+                    print(f"UNKNOWN  {r['id']:34s} {r['by']}", flush=True)
+    seconds = time.monotonic() - t0
+    load1 = os.getloadavg()
     order = {m.id: i for i, m in enumerate(MUTANTS)}
     results.sort(key=lambda r: order[r["id"]])
     killed = sum(r["killed"] for r in results)
@@ -383,14 +536,34 @@ def main(argv=None) -> int:
     named = [m.id for m in sel if m.named]
     named_killed = [r["id"] for r in results if r["killed"] and r["id"] in named]
     score = killed / len(results) if results else 0.0
+    workers = "synchronous" if args.scheduler == "synchronous" else (args.scheduler or f"LocalCluster x {args.workers}")
     print(f"\nmutation score: {killed}/{len(results)} killed = {100 * score:.1f} % "
-          f"(issue-14 mutants: {len(named_killed)}/{len(named)} killed), {time.monotonic() - t0:.0f} s")
+          f"(issue-14 mutants: {len(named_killed)}/{len(named)} killed), {seconds:.0f} s "
+          f"(baseline {t_base:.0f} s) on {workers}; load average {load0[0]:.2f} at the start, "
+          f"{load1[0]:.2f} at the end, {os.cpu_count()} cores")
     for s in survivors:
         m = next(x for x in MUTANTS if x.id == s)
         print(f"  survivor {s}: {m.breaks}; {SURVIVOR_REASONS.get(s, 'no reason recorded yet')}")
     if args.report:
-        Path(args.report).write_text(json.dumps({"score": score, "killed": killed, "total": len(results),
-                                                 "survivors": survivors, "results": results}, indent=1))
+        Path(args.report).write_text(json.dumps({
+            "started_utc": started, "score": score, "killed": killed, "total": len(results),
+            "named_killed": len(named_killed), "named_total": len(named),
+            "survivors": [{"id": s, "breaks": next(x for x in MUTANTS if x.id == s).breaks,
+                           "reason": SURVIVOR_REASONS.get(s, "no reason recorded yet")} for s in survivors],
+            "seconds": round(seconds, 1), "baseline_seconds": round(t_base, 1), "fan_out": workers,
+            "fallback": not args.no_fallback, "loadavg_start": load0, "loadavg_end": load1,
+            "cores": os.cpu_count(), "results": results}, indent=1) + "\n")
+    if args.record_killers:
+        rec = load_killers()
+        for r in results:
+            if r["killed"] and r["killer"]:
+                rec[r["id"]] = [r["killer"]]
+            elif r["killed"]:
+                rec.pop(r["id"], None)          # killed by generation: no test needed first
+        KILLERS.write_text(json.dumps({"comment": "killing test of each mutant in its last run (mutation.py "
+                                                  "--record-killers); run first, before the mapped files",
+                                       "killers": dict(sorted(rec.items(), key=lambda kv: order[kv[0]]))},
+                                      indent=1) + "\n")
     return 0 if score >= 0.95 and len(named_killed) == len(named) else 1
 
 
