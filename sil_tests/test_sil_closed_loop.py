@@ -7,7 +7,9 @@ residual of the energy bookkeeping itself (a ratio of round-off to energy), not 
 
 The SIL runs use the simulator's C engine, which calls the generated step functions through their
 addresses (``c_step``); ``test_fast_path_equals_generic_python_loop`` checks that path against the
-generic Python loop (ctypes calls of ``step``) so that it cannot silently diverge.
+generic Python loop's operations (ctypes calls of ``step``, numpy's plant recursion) so that it
+cannot silently diverge: the controller outputs bit for bit, the plant within a bound derived from
+the arithmetic.
 """
 
 from __future__ import annotations
@@ -75,35 +77,87 @@ def _road(kind: str):
     return R.bump(P.load(None)) if kind == "bump" else R.iso8608("C", 30.0, 10.0, seed=2)
 
 
+def _plant_replay_bound(Phi: np.ndarray, Gu: np.ndarray, Gw: np.ndarray, x: np.ndarray, u: np.ndarray,
+                        w: np.ndarray) -> np.ndarray:
+    """Largest difference, per plant state, between two evaluations of x+ = Phi x + (Gu u + Gw w)
+    that differ only in the summation order of the dot products (the C kernel's loop vs numpy).
+
+    Each evaluation is the exact value times (1 + theta) with |theta| <= gamma_n = n u / (1 - n u),
+    n = 7 terms, u = 2**-53 (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed., eq.
+    3.5), so one step differs by r <= 2 gamma_7 (|Phi||x| + |Gu u| + |Gw w|). Through the stable
+    plant the differences add up to at most sum_k |Phi^k| r (elementwise, k < number of steps).
+    """
+    n_terms = Phi.shape[1] + 2
+    gamma = n_terms * 2.0**-53 / (1 - n_terms * 2.0**-53)
+    r = 2 * gamma * np.max(np.abs(x) @ np.abs(Phi).T + np.abs(np.outer(u, Gu)) + np.abs(np.outer(w, Gw)), axis=0)
+    P, total = np.eye(Phi.shape[0]), np.eye(Phi.shape[0])
+    for _ in range(len(u) - 1):
+        P = Phi @ P
+        total += np.abs(P)
+        if np.max(np.abs(P)) < 1e-18:     # the remaining terms add less than one ulp of the sum (>= 1)
+            break
+    return total @ r
+
+
 @pytest.mark.parametrize("road_kind", ["bump", "iso8608"])
 @pytest.mark.parametrize("precision", ["double", "float"])
 @pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
 def test_fast_path_equals_generic_python_loop(scheme, precision, road_kind):
-    """The C engine calling the generated C directly == the Python loop calling it through ctypes.
+    """The C engine calling the generated C directly == the generic Python loop's operations.
 
-    Both call the same step functions on their own instances at the same instants with the same
-    rounding of the arguments; they differ only in the plant's arithmetic order (numpy's dot product
-    vs the kernel's loop, ~1e-16 relative per step), hence 1e-9 of each signal's peak. A controller
-    called one sample early or late, or with other arguments, is off by far more (checked below
-    with the other precision's C: the smallest change of the controller there is).
+    The two engines run the same generated step functions; they differ only in the plant's
+    arithmetic order (the kernel's loop vs numpy), and a float controller rounds its inputs to
+    binary32, where one ulp of difference in the plant can flip a rounding. So the two parts are
+    checked apart, each exactly where it can be:
+
+    - the controllers, bit for bit: the generated steps called through ctypes (the Python loop's
+      path) with the states the fast path recorded, at the instants the Python loop calls them,
+      give the fast path's i_ref and U exactly (a controller called one sample early or late, or
+      fed the wrong state, differs);
+    - the plant: the fast path's states equal numpy's recursion of the recorded U and road within
+      the bound that follows from the arithmetic (:func:`_plant_replay_bound`).
     """
+    from codegen.simulate import _plant_matrices
     prm = P.load(None)
     road = _road(road_kind)
     L = library(scheme, precision, "gcc")
     fast = simulate(prm, road, L.upper(), L.lower(), label=scheme, engine="c")
-    slow = simulate(prm, road, L.upper(), L.lower(), label=scheme, engine="python")
-    assert (fast.engine, slow.engine) == ("c", "python")
+    assert fast.engine == "c"
+    m, n = fast.substeps, len(fast.lower_u)
+    ratio = int(round(fast.ts_upper / fast.ts_lower))
+    x_k = np.column_stack([fast.states, fast.current])[::m][:n]   # plant state at each lower instant
+    up, lo = L.upper(), L.lower()
+    up.reset()
+    lo.reset()
+    i_ref, U, hold = np.empty(n), np.empty(n), 0.0
+    for k in range(n):
+        if k % ratio == 0:
+            hold = up.step(x_k[k, :2])
+        i_ref[k] = hold
+        U[k] = lo.step(hold, x_k[k, 4])
+    assert np.array_equal(fast.lower_i_meas, x_k[:, 4])
+    assert np.array_equal(fast.lower_i_ref, i_ref), np.max(np.abs(fast.lower_i_ref - i_ref))
+    assert np.array_equal(fast.lower_u, U), np.max(np.abs(fast.lower_u - U))
+    # the replay is not vacuous: fed the state one lower sample late, the upper controller differs
+    late = L.upper()
+    late.reset()
+    i_late = np.array([late.step(x_k[max(k - 1, 0), :2]) for k in range(0, n, ratio)])
+    assert not np.array_equal(i_late, i_ref[::ratio])
 
-    def dev(a, b):
-        return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
-
-    pairs = {"states": (fast.states, slow.states), "current": (fast.current, slow.current),
-             "i_ref": (fast.lower_i_ref, slow.lower_i_ref), "U": (fast.lower_u, slow.lower_u)}
-    bad = {k: dev(a, b) for k, (a, b) in pairs.items() if not dev(a, b) <= 1e-9}
-    assert not bad, bad
-    m_fast, m_slow = metrics(fast), metrics(slow)
-    assert not _compare(m_fast, m_slow, 1e-9), _compare(m_fast, m_slow, 1e-9)
-    # the tolerance discriminates: the other precision of the same design (1e-6..1e-5) is far outside
-    other = library(scheme, "float" if precision == "double" else "double", "gcc")
-    alt = simulate(prm, road, other.upper(), other.lower(), label=scheme, engine="c")
-    assert dev(alt.lower_u, slow.lower_u) > 100 * 1e-9
+    Phi, Gu, Gw, _ = _plant_matrices(prm, None, False, fast.ts_lower / m)
+    w = np.ascontiguousarray(road.velocity_avg(fast.t))[:n * m]
+    u = np.repeat(fast.lower_u, m)
+    x = np.empty((n * m + 1, Phi.shape[0]))
+    x[0] = 0.0
+    for j in range(n * m):
+        x[j + 1] = Phi @ x[j] + (Gu * u[j] + Gw * w[j])
+    got = np.column_stack([fast.states, fast.current])
+    bound = _plant_replay_bound(Phi, Gu, Gw, x[:-1], u, w)
+    dev = np.max(np.abs(got - x), axis=0)
+    assert np.all(dev <= bound), (dev, bound)
+    # the bound discriminates: U one lower sample late moves the states by far more than it
+    x_late = x.copy()
+    u_late = np.repeat(np.concatenate([[0.0], fast.lower_u[:-1]]), m)
+    for j in range(n * m):
+        x_late[j + 1] = Phi @ x_late[j] + (Gu * u_late[j] + Gw * w[j])
+    assert np.max(np.abs(x_late - x), axis=0)[4] > 100 * bound[4]
