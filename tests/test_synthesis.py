@@ -78,7 +78,13 @@ def test_s1_hinf_sits_on_the_invariant_point_limit(default_params):
     v = default_params.vehicle
     limit = math.sqrt(v.ku / v.mu) * v.mu / v.ms
     d = synthesize_cached(default_params, "S1", "hinf")
-    assert limit * (1 - 1e-6) <= d.verification.hinf_norm <= limit * (1 + 2e-3)
+    # below the limit only by the accuracy of the norm's bisection (2 x its rtol 1e-9, verify.hinf_norm)
+    assert limit * (1 - 2e-9) <= d.verification.hinf_norm
+    # above it by what the LMIs are solved to: every strict LMI is imposed as >= lmi_margin I (1e-7)
+    # and clarabel stops at a 1e-8 relative gap, which lift gamma by O(lmi_margin) relative (measured
+    # 5.2e-8); 10 x lmi_margin. The verified norm is <= gamma up to the bisection's accuracy.
+    assert d.gamma <= limit * (1 + 10 * default_params.design.lmi_margin)
+    assert d.verification.hinf_norm <= d.gamma * (1 + 2e-9)
 
 
 def test_paper_mode_is_labelled_heuristic(default_params):
