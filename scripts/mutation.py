@@ -320,7 +320,8 @@ def _regenerate(copy: Path, timeout: float) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
-def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, timeout: float) -> dict:
+def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, timeout: float,
+               excluded: tuple[str, ...] = ()) -> dict:
     """One mutant on a worker (``m`` is :class:`Mutant` as a dict): unpack, mutate, regenerate, test."""
     t0 = time.monotonic()
     res = {"id": m["id"], "killed": False, "by": None, "stage": None, "killer": None, "host": os.uname().nodename}
@@ -342,13 +343,14 @@ def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, time
                 last = (gen.stderr.strip().splitlines() or ["?"])[-1].replace(tmp, "<tmp>")
                 res.update(killed=True, stage="generation", by=f"generation (exit {gen.returncode}): {last[:160]}")
                 return dict(res, seconds=time.monotonic() - t0)
-            deselect = [a for k in killers for a in ("--deselect", k)]
-            stages = [("killer", killers), ("mapped", [*m["tests"], *deselect])]
+            skip = [a for k in excluded for a in ("--deselect", k)]
+            deselect = [a for k in killers for a in ("--deselect", k)] + skip
+            stages = [("killer", [*killers, *skip] if killers else []), ("mapped", [*m["tests"], *deselect])]
             if fallback:
                 stages.append(("fast tier", ["-m", "not slow", "tests", "sil_tests", *deselect,
                                              *[a for t in m["tests"] for a in ("--deselect", t)]]))
             for stage, args in stages:
-                if not args or args == deselect:
+                if not args:
                     continue
                 r = _pytest(copy, args, timeout if stage != "fast tier" else 4 * timeout)
                 if stage == "killer" and r.returncode in (4, 5):
@@ -364,7 +366,8 @@ def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, time
     return dict(res, seconds=time.monotonic() - t0)
 
 
-def baseline(archive: bytes, killers: dict[str, list[str]], timeout: float, base: Path) -> tuple[str | None, set]:
+def baseline(archive: bytes, killers: dict[str, list[str]], timeout: float, base: Path,
+             excluded: tuple[str, ...] = ()) -> tuple[str | None, set]:
     """Unpack the unmutated snapshot into ``base``, regenerate, and run every killing test there.
 
     Returns (error or None, the node ids that passed). Stale ids (no longer collected) are dropped
@@ -376,8 +379,8 @@ def baseline(archive: bytes, killers: dict[str, list[str]], timeout: float, base
     ids = sorted({k for ks in killers.values() for k in ks})
     while ids:
         r = subprocess.run([sys.executable, *PYTEST[:2], "-q", "-p", "no:cacheprovider", "-o", "addopts=",
-                            "-rfE", *ids], cwd=base, env=_env(base), capture_output=True, text=True,
-                           timeout=6 * timeout)
+                            "-rfE", *ids, *[a for k in excluded for a in ("--deselect", k)]], cwd=base,
+                           env=_env(base), capture_output=True, text=True, timeout=6 * timeout)
         if r.returncode == 4:
             gone = re.findall(r"ERROR: not found: (\S+)", r.stdout + r.stderr)
             stale = {i for i in ids for g in gone if str(base / i.split("::")[0]) == g.split("::")[0]
@@ -459,6 +462,9 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-baseline", action="store_true",
                     help="do not first check that the unmutated checkout passes the killing tests")
     ap.add_argument("--report", default="", help="write the results as JSON to this file")
+    ap.add_argument("--deselect", action="append", default=[], metavar="NODEID",
+                    help="leave this test out of every run (a test known to fail on the unmutated checkout; "
+                    "repeatable; reported in the summary and the JSON report)")
     ap.add_argument("--record-killers", action="store_true",
                     help=f"write each mutant's killing test to {KILLERS.relative_to(ROOT)} (run first next time)")
     args = ap.parse_args(argv)
@@ -495,14 +501,15 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     t0 = time.monotonic()
     archive = snapshot()
-    killers = {m.id: list(killers.get(m.id, [])) for m in sel}
+    excluded = tuple(args.deselect)
+    killers = {m.id: [k for k in killers.get(m.id, []) if not k.startswith(excluded or ("\0",))] for m in sel}
     results: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="mutation.base.") as tmp:
         base = Path(tmp)
         passed: set[str] = set()
         t_base = 0.0
         if not args.skip_baseline:
-            err, passed = baseline(archive, killers, args.timeout, base)
+            err, passed = baseline(archive, killers, args.timeout, base, excluded)
             t_base = time.monotonic() - t0
             if err:
                 print(f"baseline: {err}", file=sys.stderr)
@@ -517,8 +524,8 @@ def main(argv=None) -> int:
 
         items = [(dict(asdict(m), edits=[list(e) for e in m.edits], tests=list(m.tests)), killers[m.id])
                  for m in sel]
-        fan_out(run_mutant, items, (archive, not args.no_fallback, args.timeout), args.scheduler, args.workers,
-                show)
+        fan_out(run_mutant, items, (archive, not args.no_fallback, args.timeout, excluded), args.scheduler,
+                args.workers, show)
         # a kill by a test the baseline did not run counts only if that test passes unmutated
         new = {r["killer"] for r in results if r["killed"] and r["killer"] and r["killer"] not in passed}
         if new and not args.skip_baseline:
@@ -541,6 +548,8 @@ def main(argv=None) -> int:
           f"(issue-14 mutants: {len(named_killed)}/{len(named)} killed), {seconds:.0f} s "
           f"(baseline {t_base:.0f} s) on {workers}; load average {load0[0]:.2f} at the start, "
           f"{load1[0]:.2f} at the end, {os.cpu_count()} cores")
+    if excluded:
+        print(f"  left out of every run (--deselect): {', '.join(excluded)}")
     for s in survivors:
         m = next(x for x in MUTANTS if x.id == s)
         print(f"  survivor {s}: {m.breaks}; {SURVIVOR_REASONS.get(s, 'no reason recorded yet')}")
@@ -551,7 +560,7 @@ def main(argv=None) -> int:
             "survivors": [{"id": s, "breaks": next(x for x in MUTANTS if x.id == s).breaks,
                            "reason": SURVIVOR_REASONS.get(s, "no reason recorded yet")} for s in survivors],
             "seconds": round(seconds, 1), "baseline_seconds": round(t_base, 1), "fan_out": workers,
-            "fallback": not args.no_fallback, "loadavg_start": load0, "loadavg_end": load1,
+            "fallback": not args.no_fallback, "deselected": list(excluded), "loadavg_start": load0, "loadavg_end": load1,
             "cores": os.cpu_count(), "results": results}, indent=1) + "\n")
     if args.record_killers:
         rec = load_killers()
