@@ -125,7 +125,7 @@ def _oracle(net, recs):
         bad = False
         for s in cm.signals:
             if s.scale != 1 or s.offset != 0:
-                tol = 1e-6 * s.scale
+                tol = 1e-6 * s.scale   # a millionth of one raw step: only the float rounding of min/max x scale
                 bad |= not (s.minimum - tol <= phys[s.name] <= s.maximum + tol)
             if s.choices and s.choices.get(int(phys[s.name])) == "INVALID":
                 bad = True

@@ -218,6 +218,8 @@ def test_forged_and_malformed_frames_rejected_counted_never_applied(session):
     assert r.ecu["sensor"]["bad_crc"] == 1
     assert cmd["accepted"] == N_CYCLES - 1        # only the genuine frame after the jump is lost
     _, iref = _applied_per_cycle(r)
+    # 1e-9 A: far below one float ulp near 7 A (4.8e-7 A), so only a command of exactly the forged value
+    # matches
     assert not np.any(np.isclose(r.sim.lower_i_ref, FORGED_I, atol=1e-9, rtol=0))
     _, iref_nominal = _applied_per_cycle(nominal)
     # before the first rejected genuine frame the loop is the nominal one, frame for frame

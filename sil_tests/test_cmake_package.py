@@ -101,12 +101,15 @@ def _check_outputs(em, y: np.ndarray, text: str) -> None:
         st_ref.append(ref.status)
     expect = np.array(expect)
     peak = float(np.max(np.abs(expect)))
+    # not a tolerance: the inputs must move i_ref by a visible fraction (5 %) of its limit, or the comparison
+    # would be vacuous
     assert peak > 0.05 * em.discrete.i_max, "the inputs must drive the controller"
     if em.precision.startswith("fixed"):
+        # the guaranteed fixed-point bound, plus the double reference's own round-off
         tol = em.manifest["fixedpoint"]["checks"]["i_ref_error_bound_A"] + 1e-6 * peak
         assert np.all(status & 2 == 0)           # no RANGE: the inputs are plausible
     else:
-        tol = 1e-5 * peak
+        tol = 1e-5 * peak   # float C vs the double reference: binary32 coefficients and states (6e-8) x the loop's gain
         assert np.array_equal(status, np.array(st_ref))
     assert np.max(np.abs(out - expect)) <= tol, float(np.max(np.abs(out - expect)))
 

@@ -153,6 +153,8 @@ def test_float_controller_nan_under_fast_math(tmp_path, precision, compiler):
     ref = em.discrete.upper_reference()
     expect = ref.step(np.array([0.01, 0.1]))
     got = float.fromhex(valid[1])
+    # the -ffast-math build reassociates the float controller's sums: binary32 rounding (6e-8) over a few
+    # dozen terms with cancellation; 1e-5
     assert abs(got - expect) <= 1e-5 * max(abs(expect), 1.0) and got != 0.0 and int(valid[2]) == ref.status
     checked = 0
     for what, out, status, held in rows[1:-2]:

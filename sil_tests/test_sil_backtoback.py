@@ -29,6 +29,8 @@ def test_double_upper_equals_reference(scheme, compiler):
         up = library(scheme, "double", compiler).upper()
         out, st = up.run(Y)
         scale = np.max(np.abs(ref))
+        # 5 % of i_max: the scenario must drive the controller, or the 1e-12 comparison is vacuous; 1e-12 ~
+        # 4500 eps (summation order only)
         assert scale > 0.05, "the scenario must drive the controller"
         assert np.max(np.abs(out - ref)) <= 1e-12 * scale, (scheme, kind)
         assert np.array_equal(st, st_ref), (scheme, kind)
@@ -43,6 +45,8 @@ def test_double_current_loop_and_two_layer_equal_reference(scheme, compiler):
         U = lower_inputs(scheme, kind)
         ref, st_ref = run_reference_lower(dd, U)
         out, st = L.lower().run(U)
+        # double C vs the Python reference: only the summation order differs (~n eps per step through the
+        # stable controller, n <= 6); 1e-12 ~ 4500 eps of the peak
         assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref)), (scheme, kind)
         assert np.array_equal(st, st_ref)
     # Two-layer composition: the Python schedule (TwoLayerReference) with the C upper block inside
@@ -55,6 +59,8 @@ def test_double_current_loop_and_two_layer_equal_reference(scheme, compiler):
     tl.reset()
     ref = np.array([tl.step(v[:2], v[2]) for v in V])
     out, _ = L.two_layer().run(V)
+    # double C vs the Python reference: only the summation order differs (~n eps per step through the stable
+    # controller, n <= 6); 1e-12 ~ 4500 eps of the peak
     assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref))
     # and against the all-Python reference while the open-loop integrator has not yet amplified
     # the 1-ulp differences of i_ref (the first upper periods, before the current loop saturates)
@@ -136,4 +142,6 @@ def test_double_variants_equal_reference(opts):
     Y = upper_inputs("S2", "bump")
     ref, _, _ = run_reference_upper(dd, Y)
     out, _ = up.run(Y)
+    # double C vs the Python reference: only the summation order differs (~n eps per step through the stable
+    # controller, n <= 6); 1e-12 ~ 4500 eps of the peak
     assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref)), opts

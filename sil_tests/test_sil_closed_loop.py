@@ -54,6 +54,10 @@ def _closed_loops(scheme, precision, road):
     return metrics(res_sil), metrics(res_ref)
 
 
+# double: the C and the Python reference differ in summation order only (~1e-16 per step), measured
+# <= 4.3e-12 relative over every metric of S1-S3 on the bump (2026-12-15, damped designs): 1e-9.
+# float: binary32 coefficients and states (2^-24 relative) amplified by the controller's slowest mode,
+# 1 / (1 - max|z|) (docs/design-notes.md#controller-poles-sampling); measured <= 1.5e-5 (S1): 1e-3
 @pytest.mark.parametrize("precision,rtol", [("double", 1e-9), ("float", 1e-3)])
 @pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
 def test_bump_metrics_equal_python_closed_loop(scheme, precision, rtol):
@@ -64,10 +68,11 @@ def test_bump_metrics_equal_python_closed_loop(scheme, precision, rtol):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("precision,rtol", [("double", 1e-9), ("float", 1e-3)])
+@pytest.mark.parametrize("precision,rtol", [("double", 1e-9), ("float", 1e-3)])   # as for the bump (above)
 @pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
 def test_class_c_road_60s_metrics_equal_python_closed_loop(scheme, precision, rtol):
     m_sil, m_ref = _closed_loops(scheme, precision, R.iso8608("C", 30.0, 60.0, seed=0))
+    # the duration is n steps x h: a few ulps of 60 s
     assert m_ref["duration_s"] >= 60.0 - 1e-9
     bad = _compare(m_sil, m_ref, rtol)
     assert not bad, bad

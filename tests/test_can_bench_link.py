@@ -39,6 +39,8 @@ def test_cycle_maps_reproduce_the_step_by_step_plant(m_sub):
         want = _integrate(Phi, Gu, Gw, s0, w, u, m_sub)
         got = (F.reshape(2 * n_sub, -1) @ s0 + W.reshape(2 * n_sub, -1) @ w).reshape(n_sub, 2) + T @ u
         scale = np.abs(want).max(axis=0)
+        # one cycle's maps (Markov parameters) vs the step-by-step recursion: summation order over <= 10 steps
+        # of 5 terms, ~50 eps; 1e-12 ~ 4500 eps of each signal's scale
         assert np.all(np.abs(got - want) <= 1e-12 * scale + 1e-15), np.abs(got - want).max(axis=0)
     # the voltage acts on the current within one sample and never on the past
     assert markov[0, 0] > 0.0

@@ -42,8 +42,10 @@ def test_signal_ranges_follow_the_configured_limits():
         assert (s.minimum, s.maximum) == (-i_max, i_max)
         assert s.scale * 32767 >= i_max > s.scale * 32767 / 2.5    # smallest nice factor
         st = db.get_message_by_name("SuspSensor").get_signal_by_name("Stroke")
+        # decimal parameters through one product: a few ulps; approx's default rel 1e-6 is slack only
         assert st.maximum == pytest.approx(2 * prm.limits.hmax)
         bv = db.get_message_by_name("MotorStatus").get_signal_by_name("BusVoltage")
+        # decimal parameters through one product: a few ulps; approx's default rel 1e-6 is slack only
         assert bv.maximum == pytest.approx(1.25 * prm.motor.supply_voltage)
     rate = override(P, "sampling", rate_upper=500.0, rate_lower=5000.0)
     db = dbc.database(dbc.network(rate))
@@ -69,6 +71,7 @@ def test_bus_load_worst_case_stuffing_matches_hand_count():
     net = dbc.network(P)
     load_ = dbc.bus_load(net)
     expect = sum(dbc.frame_bits_worst_case(m.dlc) * 1000.0 for m in net.messages)
+    # sums and quotients of small integers: equal to a few ulps; approx's default rel 1e-6 is slack only
     assert load_["bits_per_second"] == pytest.approx(expect)
     assert load_["load"][500_000] == pytest.approx(expect / 500e3)
     assert load_["load"][1_000_000] == pytest.approx(expect / 1e6)

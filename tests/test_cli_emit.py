@@ -51,6 +51,8 @@ def test_packaged_designs_match_a_fresh_synthesis():
     assert sorted(rec) == ["S1", "S2", "S3"]
     for s, d in rec.items():
         fresh = synthesize_cached(params, s, "paper")
+        # a fresh synthesis vs the packaged design: clarabel's 1e-8 gap and this machine's BLAS; gamma is
+        # unique at the optimum; 1e-5 = check's GAMMA_RTOL
         assert abs(fresh.gamma - d.gamma) <= 1e-5 * d.gamma, (s, fresh.gamma, d.gamma)
         hf, hr = fresh.verification.hinf_norm, d.verification.hinf_norm
         assert abs(hf - hr) <= 1e-4 * hr and hr <= d.gamma * (1 + params.design.hinf_tolerance), (s, hf, hr)
@@ -142,6 +144,8 @@ def test_resynthesize_writes_a_fresh_synthesis_and_changes_nothing_later(tmp_pat
     for s in ("S1", "S2", "S3"):
         m = json.loads((tmp_path / "fresh" / s / "manifest.json").read_text())
         d = synthesize_cached(P.load(None), s, "paper")
+        # same LMI on this machine twice (cached vs CLI run): identical up to BLAS summation order, ~1e-12;
+        # 1e-9 = 1000 x
         np.testing.assert_allclose(np.array(m["controller"]["A"]), d.controller.A, rtol=1e-9, atol=1e-9)
     assert main(["generate"]) == 0
     assert _snapshot(tmp_path / "generated") == _snapshot(ROOT / "generated")

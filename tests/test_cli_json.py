@@ -121,11 +121,16 @@ def test_synth_json():
     nz = p.C1.shape[0]
     A, B, C, D = (np.asarray(m, float) for m in (cl.A, cl.B, cl.C, cl.D))
     n = A.shape[0]
+    # SLICOT ab13dd's own relative accuracy 1e-10; the comparison below allows the 1e-9 bisection of
+    # verify.hinf_norm x 1000
     g, _ = ab13dd("C", "I", "N", "D", n, 1, nz, A, np.eye(n), B, C[:nz], D[:nz], tol=1e-10)
     assert obj["hinf_norm_verified"] == pytest.approx(float(g), rel=1e-6)
     W = sla.solve_continuous_lyapunov(A, -B @ B.T)
     C4 = C[nz:nz + 3]
+    # Lyapunov solve (Bartels-Stewart) vs the package's: both backward stable, cond(W) ~1e3 -> ~1e-12; 1e-6 is
+    # the JSON's 7 digits
     assert obj["gh2_norms"] == pytest.approx(list(np.sqrt(np.diag(C4 @ W @ C4.T))), rel=1e-6)
+    # one multiplication by sqrt(rho) each: a few ulps
     assert obj["peak_bounds_verified"] == pytest.approx([math.sqrt(obj["rho"]) * x for x in obj["gh2_norms"]], rel=1e-12)
     got = np.sort_complex([complex(*z) if isinstance(z, list) else complex(z) for z in obj["closed_loop_poles"]])
     assert got.size == n
@@ -137,6 +142,7 @@ def test_synth_infeasible_json_then_one_line_error():
     """An infeasible design: the solver's findings as one object on stdout, the error on stderr."""
     obj = run_json("synth", "--scheme", "S1", "--mode", "rigorous", rc=2)
     assert obj["feasible"] is False and obj["envelope"]["rho_max"] < obj["rho"]
+    # the same decimal arithmetic (Am^2 pi^2 V / 2L): a few ulps; approx's default rel 1e-6 is slack only
     assert obj["rho"] == pytest.approx(P.load(None).rho_bump)
 
 
@@ -150,6 +156,8 @@ def test_simulate_json_and_csv_sha256(tmp_path):
     # a metric recomputed from the CSV written
     col = rows[0].index("stroke_ratio")
     peak = max(abs(float(r[col])) for r in rows[1:])
+    # CSV at 10 digits but every 2nd sample (--csv-every 2): the peak between kept samples is missed by ~(w
+    # 2h)^2 / 8 ~ 2e-4 at 10 Hz; 1e-3
     assert peak == pytest.approx(obj["peak_stroke_ratio"], rel=1e-3)
 
 
@@ -158,6 +166,7 @@ def test_simulate_csv_to_stdout():
     assert r.returncode == 0, r.stderr
     rows = list(csv.reader(io.StringIO(r.stdout)))
     assert rows[0][:2] == ["t_s", "stroke_m"] and len(rows) - 1 == 2000 // 10 + 1
+    # the CSV's %.10g: 5e-10 relative, inside approx's default rel 1e-6
     assert float(rows[-1][0]) == pytest.approx(0.2)
     assert "peak_body_acc" in r.stderr          # the metrics table moved to stderr
 
@@ -265,6 +274,8 @@ def test_report_json(tmp_path):
     s1 = next(r for r in obj["metrics"]["bump"] if r["label"] == "S1")
     res = simulate.run(prm, "S1", road.bump(prm, duration=s1["duration_s"]))
     m = metrics(res, prm)
+    # same simulation recomputed in this process (deterministic C kernel): equal but for the JSON's repr round
+    # trip
     assert s1["peak_stroke_ratio"] == pytest.approx(m["peak_stroke_ratio"], rel=1e-9)
     # and the stroke ratio is the peak stroke over hmax, recomputed from the series
     assert m["peak_stroke_ratio"] == pytest.approx(np.max(np.abs(res.states[:, 0])) / prm.limits.hmax, rel=1e-12)

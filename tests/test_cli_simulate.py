@@ -43,6 +43,7 @@ def test_table_and_csv(tmp_path, capsys):
         rows = list(csv.reader(fh))
     assert rows[0][0] == "t_s" and "body_acc_m_s2" in rows[0]
     t = np.array([float(r[0]) for r in rows[1:]])
+    # the CSV's %.10g: 5e-10 relative, inside approx's default rel 1e-6
     assert len(t) == 5000 // 5 + 1 and t[1] == pytest.approx(5e-4)
 
 

@@ -45,6 +45,7 @@ def test_design_envelope_option():
     r = run("synth", "--scheme", "S1", "--mode", "rigorous", "--design-envelope", "--json")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
+    # peaks are <= 1 up to the LMIs' margin 1e-7 and clarabel's 1e-8 feasibility tolerance; 1e-6 = 10 x
     assert max(d["peak_bounds_verified"]) <= 1 + 1e-6
     assert d["rho"] < d["envelope"]["rho_max"]
 

@@ -227,6 +227,7 @@ def test_traceability_float_matches_the_c_and_the_design(s1):
     for key, (entry, val, ref) in expected.items():
         r = rows[key]
         assert r["entry"] == entry, (key, r["entry"])
+        # the entry expression evaluates the same double products as the reference: equal to 1 ulp (1.1e-16)
         assert _dd_value(dd, r["entry"]) == pytest.approx(float(ref), rel=1e-15)
         # what the compiler makes of the literal is the float32 nearest to the entry
         assert f32(val) == f32(ref), (key, val, ref)
@@ -279,9 +280,11 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
             ref = dd.current_loop.ts * (1.0 if src == "e" else dd.current_loop.kaw_d)
         r = rows[f"{dst} <- {src}"]
         assert r["literal"] == f"INT32_C({coef_int})"
+        # entry = products of ts and kaw_d (a few roundings, ~1e-15); 1e-12 leaves 1000 x
         assert _dd_value(dd, r["entry"]) == pytest.approx(float(ref), rel=1e-12), (dst, src, r["entry"])
         frac = plan_rows[dst]["acc_frac_bits"] + (plan_rows[dst]["fine_shift"] if fine else 0) - frac_of[src]
         assert int(r["frac"]) == frac
+        # round to nearest: <= 0.5 LSB, plus the double product's rounding (<= 2^31 x 2^-53 ~ 2.4e-7); 1e-6
         assert abs(coef_int - ref * 2.0 ** frac) <= 0.5 + 1e-6, (dst, src, coef_int, ref, frac)
     # the header limits, in the Q format of their signal
     hdr = files[f"{em.prefix}.h"].decode()
@@ -294,6 +297,7 @@ def test_traceability_fixed_matches_the_c_and_the_design(which, request):
                              "I_MEAS_LIMIT": (dd.ranges.current, "i_meas"), "I_MAX": (dd.i_max, "i_ref"),
                              "U_MAX": (dd.current_loop.u_max, "u")}.items():
         key = next(k for k in hrows if k.endswith(name) and not (name == "I_MAX" and "MEAS" in k))
+        # the entry is the same double as the reference: equal to 1 ulp (1.1e-16)
         assert _dd_value(dd, hrows[key]["entry"]) == pytest.approx(ref, rel=1e-15)
         assert abs(lim[name] - ref * 2.0 ** frac_of[sig]) <= 1.0, name
 
@@ -368,8 +372,11 @@ def test_sil_section(s1):
     np.testing.assert_array_equal(ref, ref2)
     c, _ = sil.load(s1).upper().run(y)
     err = float(np.max(np.abs(c - ref)))
+    # non-vacuous and small: the double C and the Python reference differ in summation order only, far below
+    # 1e-4 of the peak
     assert 0 < err < 1e-4 * float(np.max(np.abs(ref)))
     got = float(re.search(r"max \|i_ref\(C\) - i_ref\(Python\)\| \(A\)</th><td class=\"num\">([^<]+)<", sec).group(1))
+    # the report prints the error with 4 significant digits (<= 5e-4 relative); 1e-3 = 2 x that
     assert got == pytest.approx(err, rel=1e-3)
     assert "Not run in this emission" in s1.files["report.html"].decode()
 

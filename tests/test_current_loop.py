@@ -19,12 +19,15 @@ def test_continuous_and_discrete_poles_where_requested(default_params):
     poles = np.sort_complex(np.linalg.eigvals([[-R / L - k1 / L, -k2 / L], [1, 0]]))
     wn, z = 2 * math.pi * default_params.current_loop.bandwidth_hz, default_params.current_loop.damping
     want = np.sort_complex(np.roots([1, 2 * z * wn, wn * wn]))
+    # roots of a 2x2 characteristic polynomial with cond ~ 1 (poles of distinct magnitude): ~1e-15 relative;
+    # 1e-9 is slack
     assert np.allclose(poles, want, rtol=1e-9)
     ts = 1 / default_params.sampling.rate_lower
     ad = math.exp(-R / L * ts)
     bd = (1 - ad) / R
     k1d, k2d = d.Kd
     zd = np.sort_complex(np.linalg.eigvals([[ad - bd * k1d, -bd * k2d], [ts, 1]]))
+    # eigenvalues of a 2x2 matrix vs exp(p ts): both to ~1e-15 relative; 1e-9 is slack
     assert np.allclose(zd, np.sort_complex(np.exp(want * ts)), rtol=1e-9)
 
 
@@ -56,6 +59,8 @@ def test_saturation_limits_voltage_and_antiwindup_avoids_overshoot(default_param
     assert np.max(np.abs(res[:, 1])) <= prm.motor.supply_voltage + 1e-12
     assert res[:, 2].any(), "the transient should saturate"
     over_aw = np.max(res[:, 0]) - 11.0
+    # 1.5 s after the rise, with poles at -zeta wn ~ -850 rad/s (150 Hz, zeta 0.9), the error left is
+    # e^-1000 of 11 A: round-off only; 1e-6 A
     assert abs(res[-1, 0] - 11.0) < 1e-6
     res_none = run_loop(P.override(prm, "current_loop", anti_windup="none"), 11.0, 0.4, 20000)
     over_none = np.max(res_none[:, 0]) - 11.0
@@ -83,9 +88,11 @@ def test_unreachable_reference_saturates_without_windup(default_params):
 
     aw = run(default_params)
     none = run(P.override(default_params, "current_loop", anti_windup="none"))
+    # the clamp returns u_max itself; 1e-12 V only absorbs the representation of 48 V (exact)
     assert np.all(np.abs(aw[:, 1]) <= default_params.motor.supply_voltage + 1e-12)
     assert aw[4999, 0] < 5.0  # really unreachable while v = 0.6 m/s
     over_aw, over_none = aw[5000:, 0].max() - 5.0, none[5000:, 0].max() - 5.0
     assert over_aw < 0.05 * 5.0, over_aw
     assert over_none > 10 * max(over_aw, 0.01), (over_none, over_aw)
+    # after the run the integrator has settled (poles at ~ -850 rad/s): round-off only; 1e-6 A
     assert abs(aw[-1, 0] - 5.0) < 1e-6

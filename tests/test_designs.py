@@ -56,6 +56,7 @@ def test_packaged_designs_are_the_recorded_controllers(scheme):
     del sections["design"]["mode"]               # the default mode is not an input of a given mode's LMIs
     blob = json.dumps(sections, sort_keys=True, separators=(",", ":"))
     assert doc["synthesis_inputs_sha256"] == hashlib.sha256(blob.encode()).hexdigest()
+    # rho recomputed from the same decimal inputs: a few ulps
     assert doc["rho_m2_s"] == pytest.approx(prm.rho, rel=1e-12)
     # the recorded verification summary is that of the controller (independent closed loop here)
     from codegen.plant import plant
@@ -63,6 +64,8 @@ def test_packaged_designs_are_the_recorded_controllers(scheme):
     from codegen.synthesis.verify import closed_loop
     k = StateSpace(*(np.array(man["controller"][n]) for n in "ABCD"))
     cl = closed_loop(plant(prm, scheme), k)
+    # eigenvalues of the same closed loop from repr floats: cond of the slowest pole ~1e3 -> ~1e-13; 1e-9 is
+    # slack
     assert max(np.linalg.eigvals(cl.A).real) == pytest.approx(doc["verification"]["max_closed_loop_pole_real"],
                                                              rel=1e-9)
     assert doc["verification"]["hinf_norm"] <= doc["gamma"] * (1 + prm.design.hinf_tolerance)
@@ -79,6 +82,7 @@ def test_save_and_load_round_trip_at_full_precision(tmp_path):
     back = D.load_design(path, prm)
     for n in "ABCD":  # repr floats: bit for bit
         assert np.array_equal(getattr(back.controller, n), getattr(d.controller, n)), n
+    # the norm from the round-tripped (bit-identical) controller: the same bisection to a few ulps
     assert back.gamma == d.gamma and back.verification.hinf_norm == pytest.approx(d.verification.hinf_norm,
                                                                                   rel=1e-12)
     # the file is valid for other sampling / road / sensor settings (they do not enter the LMIs)

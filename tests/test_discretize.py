@@ -47,6 +47,8 @@ def test_sample_plant_matches_scipy_zoh():
     B = np.hstack([p.B1, p.B2])
     Phi, Gam = sample_plant(p.A, B, 1e-3)
     Ad, Bd, *_ = cont2discrete((p.A, B, np.eye(4), np.zeros((4, 2))), 1e-3, method="zoh")
+    # scipy's expm (Pade 13) vs the package's block exponential: both ~1e-15 relative on |Phi| ~ 1; atol for
+    # entries that are ~0
     np.testing.assert_allclose(Phi, Ad, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(Gam, Bd, rtol=1e-12, atol=1e-14)
 
@@ -95,11 +97,15 @@ def test_default_sampling_verified(scheme):
     p = dd.design.plant
     Phi, Gam = sample_plant(p.A, p.B2, dd.ts_upper)
     A = np.block([[Phi + Gam @ dd.Dd @ p.Cy, Gam @ dd.Cd], [dd.Bd @ p.Cy, dd.Ad]])
+    # eigenvalues of the same closed loop formed twice: ~1e-13 relative (cond of the slowest pole ~1e3); 1e-9
+    # is slack
     assert np.max(np.abs(np.linalg.eigvals(A))) == pytest.approx(v.max_abs_pole, rel=1e-9)
     assert abs(v.norm_degradation) < 0.01  # Tustin at 1 kHz: well within 10 %
     assert v.hinf_norm_continuous == dd.design.verification.hinf_norm
     b = v.bump
     for k in ("stroke_ratio", "tyre_load_ratio", "force_ratio"):
+        # sampled vs continuous controller: the 1 kHz map moves the loop by <= (w ts)^2 ~ 0.5 % at the 11 Hz
+        # wheel-hop mode; 2 % = 4 x
         assert b[f"peak_{k}_sampled"] == pytest.approx(b[f"peak_{k}_continuous"], rel=0.02)
     assert v.current_loop_max_abs_pole < 1
 
@@ -168,6 +174,8 @@ def test_delay_shifts_the_output_by_one_sample():
         return np.array(out)
     a, b = run(k), run(kd)
     assert b[0] == 0.0
+    # the same recursion one sample later: equal but for the order of the two updates (~1e-15); atol 1e-9 A on
+    # |i_ref| up to 11 A
     np.testing.assert_allclose(b[1:], a[:-1], rtol=1e-12, atol=1e-9)
     A2, B2, C2, D2 = add_delay(k.Ad, k.Bd, k.Cd, k.Dd)
     np.testing.assert_array_equal(A2, kd.Ad)
@@ -181,6 +189,8 @@ def test_prewarped_tustin_exact_at_the_prewarp_frequency():
     c = d.controller
     Gc = c.C @ np.linalg.solve(1j * w * np.eye(4) - c.A, c.B) + c.D
     Gd = k.Cd @ np.linalg.solve(np.exp(1j * w * 1e-3) * np.eye(4) - k.Ad, k.Bd) + k.Dd
+    # prewarped Tustin is exact at f: what is left is the 4x4 solves' round-off (cond ~1e4 x 1e-16 ~ 1e-12);
+    # 1e-9 leaves 1000 x
     np.testing.assert_allclose(Gd, Gc, rtol=1e-9)
     k0 = discretize_controller(d.controller, 1e-3, "tustin")
     G0 = k0.Cd @ np.linalg.solve(np.exp(1j * w * 1e-3) * np.eye(4) - k0.Ad, k0.Bd) + k0.Dd

@@ -59,6 +59,8 @@ def test_manifest_content():
     np.testing.assert_array_equal(np.array(m["discrete"]["Ad"]), dd.Ad)
     np.testing.assert_array_equal(np.array(m["discrete"]["Dd"]), dd.Dd)
     assert set(m["controller"]) == {"A", "B", "C", "D"}
+    # manifest floats are repr (round-trip exact) of the same synthesis: identical up to BLAS order, 1e-9 is
+    # slack
     np.testing.assert_allclose(np.array(m["controller"]["A"]), dd.design.controller.A, rtol=1e-9)
     # the manifest's discrete matrices realize the same controller as the continuous one sampled
     from scipy.signal import cont2discrete
@@ -69,7 +71,10 @@ def test_manifest_content():
         z = np.exp(1j * th)
         g0 = C @ np.linalg.solve(z * np.eye(4) - A, B) + D
         g1 = Cd @ np.linalg.solve(z * np.eye(4) - Ad, Bd) + Dd
+        # Tustin maps z = e^{j th} to the continuous s = (2/ts) tan(th/2) j only through the prewarp; 1e-6:
+        # the 4x4 solves, cond ~1e4
         np.testing.assert_allclose(g1, g0, rtol=1e-6)
+    # the manifest stores repr floats of the same values: equal; approx's default rel 1e-6 is slack only
     assert m["current_loop"]["Kd"] == pytest.approx(list(dd.current_loop.Kd))
     assert m["limits"]["i_max_A"] == pytest.approx(1000 / 90) and m["limits"]["u_max_V"] == 48.0
     names = {f["name"] for f in m["functions"]}

@@ -38,6 +38,8 @@ def test_exact_energies_agree_with_fine_trapezoid(default_params):
             trap = np.sum(-res.voltage[:-1] * I_mid) * res.h
         else:
             trap = np.trapezoid(pw[name], res.t)
+        # trapezoid vs the exact per-step quadrature at h = 12.5 us: O((w h)^2), < 1e-5 for content below 100
+        # Hz; 2e-4
         assert res.energy_totals[name] == pytest.approx(trap, rel=2e-4), name
 
 
@@ -49,6 +51,8 @@ def test_power_signs(default_params):
     m = metrics(run(p, "passive-short", R.iso8608("C", 30, 10, 1)))
     assert m["avg_power_terminal_w"] == 0.0
     assert m["avg_power_mech_in_w"] > 1.0
+    # short circuit: mech_in - copper is only the stored L I^2 / 2 change over 10 s (the current ends near 0);
+    # 1 %
     assert m["avg_power_mech_in_w"] == pytest.approx(m["avg_power_copper_w"], rel=0.01)
     assert abs(m["avg_power_regen_w"]) < 0.01 * m["avg_power_mech_in_w"]
     assert m["avg_power_eq25_w"] == pytest.approx(-2 * m["avg_power_mech_in_w"], rel=0.01)
@@ -60,6 +64,8 @@ def test_wk_weighting_against_iso_2631_table():
     # ISO 2631-1:1997 Table 3, W_k x 1000 at 1, 2, 4, 8, 16, 31.5 Hz
     f = np.array([1.0, 2.0, 4.0, 8.0, 16.0, 31.5])
     table = np.array([482, 531, 967, 1036, 768, 405]) / 1000
+    # ISO 2631-1 Table 3 lists W_k at the nominal 1/3-octave centres to 3 digits (+-0.05 %); exact vs nominal
+    # frequency moves it up to 1.4 %
     np.testing.assert_allclose(wk_gain(f), table, rtol=0.015)
 
 
@@ -69,6 +75,8 @@ def test_wk_digital_filter_gain():
     for f in (1.0, 6.3):
         y = wk_filter(np.sin(2 * math.pi * f * t), fs)
         rms = np.sqrt(np.mean(y[len(y) // 2:] ** 2))
+        # 20 s of a 1 or 6.3 Hz sine at 10 kHz: the W_k filter's transient is gone in the kept half; bilinear
+        # warping < 1e-5; 2e-3
         assert rms * math.sqrt(2) == pytest.approx(float(wk_gain(f)[0]), rel=2e-3)
 
 

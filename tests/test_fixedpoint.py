@@ -51,6 +51,8 @@ def test_l1_gain_is_attained_by_the_worst_case_input():
             x = np.zeros(A.shape[0])
             for k in range(n):
                 x = A @ x + B @ y[k]
+            # the worst-case input reaches the l1 gain up to the truncated tail of h beyond n samples (< 1e-9
+            # of it) and round-off; 1e-6
             assert abs(x[i]) == pytest.approx(Gx[i, j], rel=1e-6)
         # random bounded inputs stay below the bound
         y = rng.uniform(-1, 1, (n, 2))
@@ -59,6 +61,7 @@ def test_l1_gain_is_attained_by_the_worst_case_input():
         for k in range(n):
             x = A @ x + B @ y[k]
             peak = max(peak, abs(x[i]))
+        # the l1 gain bounds |x| exactly; 1e-9 absorbs the recursion's round-off over n steps
         assert peak <= Gx[i].sum() + 1e-9
 
 
@@ -74,6 +77,7 @@ def test_q_formats_hold_their_ranges_with_least_headroom(precision):
     Gx, _ = fp.l1_gains(A, B, C, D)
     R = np.array([p.ranges.stroke, p.ranges.body_velocity])
     for i in range(p.nk):
+        # the bound is the same l1 sums times the ranges: a few ulps; approx's default rel 1e-6 is slack only
         assert p.signals[f"x{i}"].bound == pytest.approx(float(Gx[i] @ R))
     for s in p.signals.values():
         assert s.full_scale > s.bound, s.name                       # holds its range
@@ -132,6 +136,8 @@ def test_fixed32_model_tracks_the_float_controller():
         i_f = min(max(i_f, -dd().current_loop.i_max), dd().current_loop.i_max)
         x = A @ x + B @ y
         worst = max(worst, abs(m.step(y) - i_f))
+    # the fixed32 guaranteed i_ref error bound is ~6.5e-6 A (plan checks, the l1 gain of the quantization-
+    # error system); 1e-5 A
     assert worst < 1e-5
     cm = fp.FixedCurrentLoop(p)
     st = CurrentLoopState()
@@ -141,6 +147,8 @@ def test_fixed32_model_tracks_the_float_controller():
         i_ref, i_meas = rng.uniform(-5, 5), rng.uniform(-8, 8)
         u_f, _ = current_loop_step(dd().current_loop, st, i_ref, i_meas)
         worst = max(worst, abs(cm.step(i_ref, i_meas) - u_f))
+    # fixed32 current loop: e and U quantized at 2^-22 A and 2^-24 V, times k1 ~ 5e2 V/A, and the
+    # integrator's rounding: ~1e-4 V; 1e-3 V
     assert worst < 1e-3
 
 
@@ -185,12 +193,19 @@ def _independent_loop(Ak, Bk, Ck, Dk):
 def test_quantized_poles_and_norm_match_an_independent_sweep(precision):
     p = plan(precision)
     Ac, Bc, Cc, Dc = _independent_loop(*fp.quantized_upper(p))
+    # eigenvalues of the same quantized loop, built twice: cond of the largest pole ~1e3 -> ~1e-13; 1e-9 is
+    # slack
     assert np.max(np.abs(np.linalg.eigvals(Ac))) == pytest.approx(p.checks["closed_loop_max_abs_pole_quantized"], rel=1e-9)
     th = np.concatenate([np.linspace(0, np.pi, 20001), np.geomspace(1e-4, np.pi, 4000)])
     g = max(abs((Cc @ np.linalg.solve(np.exp(1j * t) * np.eye(Ac.shape[0]) - Ac, Bc) + Dc)[0, 0]) for t in th)
+    # a grid is a lower bound of the norm (up to rounding, 1e-6 of the 4x4 solves) and 24 000 points reach
+    # within 1e-3 of the peak
     assert g <= p.checks["hinf_norm_quantized"] * (1 + 1e-6)
     assert g >= p.checks["hinf_norm_quantized"] * (1 - 1e-3)
     assert p.checks["stable"] and p.checks["closed_loop_stability_margin_quantized"] > 0
+    # the quantized coefficients move the norm by their relative LSB times the loop's sensitivity:
+    # of the order of 2^-15 (fixed16) and 2^-31 (fixed32); measured 5.7e-7 and 3.5e-11 (S1, damped
+    # design, 2026-12-15); 1e-3 and 1e-7 hold for the other designs' larger sensitivities
     tol = 1e-3 if precision == "fixed16" else 1e-7
     assert abs(p.checks["hinf_norm_ratio"] - 1) < tol
 
@@ -237,6 +252,8 @@ def test_refuses_a_word_length_that_destabilizes_the_loop():
     for prec in fp.PRECISIONS:
         q = fp.plan_fixed(_scaled_design(*found), prec, check=False, arithmetic="plain")
         shift[prec] = abs(np.max(np.abs(np.linalg.eigvals(_independent_loop(*fp.quantized_upper(q))[0]))) - r_f)
+    # fixed32 has 16 more fraction bits than fixed16: the quantization shifts the poles by 2^-16 ~ 1.5e-5 x;
+    # 1e-3 leaves 65 x
     assert shift["fixed32"] < 1e-3 * shift["fixed16"]
 
 
@@ -260,6 +277,7 @@ def test_simulated_tightening_lowers_state_ranges():
     for i in range(a.nk):
         s = b.signals[f"x{i}"]
         assert s.simulated_peak is not None and s.bound <= a.signals[f"x{i}"].bound
+        # the same min() of the same two doubles: exact; approx's default rel 1e-6 is slack only
         assert s.bound == pytest.approx(min(s.l1_bound, 2.0 * s.simulated_peak))
 
 

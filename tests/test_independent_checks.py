@@ -71,6 +71,7 @@ def test_controller_whose_norm_exceeds_a_lowered_gamma_is_refused(prm, s1):
     1e-3, and 2e4 x the sweep's relative accuracy ~1e-6 shown in test_synthesis.py), while 0.1 % above
     it must pass."""
     h = _hinf_sweep(prm, "S1", s1.controller)
+    # the 2 % step must be well outside the refusal tolerance (see the docstring)
     assert prm.design.hinf_tolerance < 0.02 / 2
     with pytest.raises(VerificationError, match="exceeds"):
         from_controller(prm, "S1", "paper", s1.controller, 0.98 * h, "test: gamma lowered by 2 %")
@@ -210,6 +211,8 @@ def test_recovered_power_recomputed_from_the_series_and_pinned_for_s1(prm):
     U = r.voltage
     term = float(np.sum((-U[:-1] * I[:-1] + -U[:-1] * I[1:]) / 2 * np.diff(t))) / T
     mag = L * (I[-1] ** 2 - I[0] ** 2) / 2 / T
+    # the terminal power from the trapezoid of U I (U piecewise constant) vs the exact per-step quadrature:
+    # O((w h)^2); 1 %
     assert m["avg_power_regen_w"] == pytest.approx(term + mag, rel=0.01)
     assert round(m["avg_power_regen_w"], 1) == 11.2
 
@@ -354,6 +357,8 @@ def test_back_calculation_equilibrium_from_the_tracking_time(prm):
     assert sat and u == d.u_max
     e = i - i_ref
     u_unsat = -k1 * i - k2 * st.sigma
+    # at the fixed point of the clamped loop: sigma's error contracts by 1 - ts/Tt per sample, after the run
+    # only round-off of ~1e-12 remains; 1e-6
     assert (u_unsat - d.u_max) == pytest.approx(-e / kaw, rel=1e-6)
 
 
@@ -387,6 +392,7 @@ def test_default_stroke_range_is_twice_hmax(prm):
     from codegen.emit import build
     man = build(prm, "S1", precision="float").manifest
     assert prm.sensors.stroke_range is None
+    # 2 x hmax stored as a repr float: exact; 1e-9 is slack
     assert man["limits"]["stroke_range_m"] == pytest.approx(2 * prm.limits.hmax, rel=1e-9)
 
 
@@ -483,7 +489,10 @@ def test_rms_body_acceleration_recomputed_from_the_series(prm):
     acc = (-v.ks * x[:, 0] - v.cs * (x[:, 1] - x[:, 3]) + prm.motor.phi * r.current) / v.ms
     T = r.t[-1] - r.t[0]
     rms = math.sqrt(float(np.trapezoid(acc * acc, r.t)) / T)
+    # trapezoid vs the package's rectangle rule at h = 100 us on a signal with content to ~100 Hz: O(h f) ~
+    # 1e-4; 1e-3
     assert m["rms_body_acc"] == pytest.approx(rms, rel=1e-3)
+    # max of the same series: exact up to the output's repr round trip
     assert m["peak_body_acc"] == pytest.approx(float(np.max(np.abs(acc))), rel=1e-9)
     assert abs(m["rms_body_acc_wk"] / rms - 1) > 10 * 1e-3       # the check tells the two apart
 

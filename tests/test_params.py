@@ -15,9 +15,11 @@ def test_defaults_are_the_papers_tables():
     assert (p.vehicle.ms, p.vehicle.mu, p.vehicle.ku, p.vehicle.ks, p.vehicle.cs) == (320, 40, 200000, 18000, 1000)
     assert (p.limits.hmax, p.limits.umax) == (0.08, 1000)
     assert (p.motor.supply_voltage, p.motor.resistance, p.motor.inductance, p.motor.phi) == (48, 0.92, 0.3, 90)
+    # (320 + 40) x 9.8 in floats: 1 ulp; approx's default rel 1e-6 is slack only
     assert p.tyre_static_load == pytest.approx((320 + 40) * 9.8)
     # bump energy Am^2 pi^2 V / (2 L) (docs/design-notes.md#energy-to-peak-guarantee): 0.0822 m^2/s
     assert p.rho_bump == pytest.approx(0.1**2 * math.pi**2 * (30 / 3.6) / 10, rel=1e-12)
+    # the design notes quote 0.0822 (3 significant digits: +-5e-5); abs 1e-4
     assert p.rho_bump == pytest.approx(0.0822, abs=1e-4)
 
 
@@ -109,6 +111,7 @@ def test_sensor_plausibility_ranges_reach_the_c_and_the_dbc(tmp_path):
     r = InputRanges.for_params(d)
     m = d.motor
     assert (r.stroke, r.body_velocity) == (2 * d.limits.hmax, 5.0)
+    # products of decimal parameters: a few ulps; approx's default rel 1e-6 is slack only
     assert r.current == pytest.approx(2 * m.rated_current * m.max_torque / m.rated_torque)
     f = tmp_path / "s.toml"
     f.write_text("[sensors]\nstroke_range = 0.12\nbody_velocity_range = 1.5\ncurrent_range = 300\n")

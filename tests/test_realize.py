@@ -35,6 +35,8 @@ def test_same_transfer_function(scheme, form):
     G1 = _freq(r.A, r.B, r.C, r.D, th)
     # only the 10-digit rounding separates them (amplified by the lightly damped poles)
     assert np.max(np.abs(G1 - G0)) <= 1e-6 * np.max(np.abs(G0))
+    # eigenvalues of similar matrices: the transform's cond (<= 1e3) x eps x the pole's cond (~1e3) ~ 1e-10;
+    # rtol 1e-8
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(r.A)),
                                np.sort_complex(np.linalg.eigvals(k.Ad)), rtol=1e-8, atol=1e-10)
 
@@ -54,6 +56,7 @@ def test_modal_structure_is_canonical(scheme):
             assert r.C[0, i + 1] == 0.0 and r.C[0, i] > 0  # rotated to [c, 0]
         # each mode balanced: |C_b| == |B_b diag(scale)|
         bn = np.linalg.norm(r.B[i:i + nb] * np.array(SCALE))
+        # column norms of an orthogonally balanced block: the QR's round-off, ~1e-15; 1e-6 is slack
         assert np.linalg.norm(r.C[0, i:i + nb]) == pytest.approx(bn, rel=1e-6)
         i += nb
     assert np.all(r.A[~mask] == 0.0)
@@ -72,6 +75,8 @@ def test_canonical_form_is_independent_of_input_coordinates():
     r0 = realize(k.Ad, k.Bd, k.Cd, k.Dd, input_scale=SCALE)
     r1 = realize(Ti @ k.Ad @ T, Ti @ k.Bd, k.Cd @ T, k.Dd, input_scale=SCALE)
     for a, b in ((r0.A, r1.A), (r0.B, r1.B), (r0.C, r1.C), (r0.D, r1.D)):
+        # the canonical form from a transformed input (cond(T) ~10): eigen/balancing round-off x cond(T) x the
+        # eigenvector cond (~1e3) ~1e-11; rtol 1e-7
         np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9 * np.max(np.abs(a)))
 
 
@@ -96,7 +101,10 @@ def test_modal_noise_gain_beats_direct_and_respects_the_minimum():
     from scipy.linalg import solve_discrete_lyapunov
     Bs = r.B * np.array(SCALE)
     K = solve_discrete_lyapunov(r.A, Bs @ Bs.T)
+    # sample variance of 199 000 steps: relative std sqrt(2 tau / N), tau the output's correlation time in
+    # samples; 5 %
     assert var0 == pytest.approx(K[0, 0], rel=0.05)
+    # the same Gramian formula evaluated twice: a few ulps; approx's default rel 1e-6 is slack only
     assert noise_gain(r.A, r.B, r.C, SCALE) == pytest.approx(r.noise_gain)
 
 
@@ -106,8 +114,11 @@ def test_repeated_poles_fall_back_to_schur():
     C = np.array([[1.0, 1.0, 1.0]])
     D = np.zeros((1, 2))
     r = realize(A, B, C, D)
+    # cond of an orthogonal (Schur) transform is 1 to ~1e-15; approx's default rel 1e-6 is slack only
     assert r.form == "schur" and r.notes and r.cond_T == pytest.approx(1.0)
     th = np.linspace(0.01, 3, 50)
+    # the same transfer function from a similar realization: cond(T) <= 1e3 x eps x cond of the resolvent ~1e4
+    # -> ~1e-9; 1e-8
     np.testing.assert_allclose(_freq(r.A, r.B, r.C, r.D, th), _freq(A, B, C, D, th), rtol=1e-8)
 
 

@@ -47,6 +47,7 @@ def test_report_end_to_end(tmp_path, capsys):
     bump = {r["label"]: r for r in data["bump"]}
     assert not bump["passive"]["constraints_ok"]              # the paper's claim
     road = {r["label"]: r for r in data["road"]}
+    # duration = n steps x h with h = 1e-4: a few ulps; approx's default rel 1e-6 is slack only
     assert all(r["duration_s"] == pytest.approx(4.0) for r in road.values())
     # rigorous designs on the bump they guarantee: the guarantee holds in simulation
     assert data["envelope"] and all(r["constraints_ok"] for r in data["envelope"])

@@ -18,6 +18,7 @@ def _band_power_iso(n1: float, n2: float, gd0: float) -> float:
 
 
 def test_iso_class_values():
+    # ISO 8608 Table 1 value, stored as the same decimal: exact; approx's default rel 1e-6 is slack only
     assert R.iso_gd0("A") == pytest.approx(16e-6)
     assert R.iso_gd0("C") == pytest.approx(256e-6)   # docs/design-notes.md#road-roughness: not the printed 2.56e-6
     assert R.iso_gd0("H") == pytest.approx(16e-6 * 4**7)
@@ -42,6 +43,8 @@ def test_iso_psd_matches_octave_bands():
             sel = (n >= n1) & (n <= n2)
             acc[i] += np.trapezoid(Gn[sel], n[sel]) / _band_power_iso(n[sel][0], n[sel][-1], 256e-6)
     ratio = acc / len(seeds)
+    # per-seed spread of the band estimate measured over seeds 0-5: std <= 0.15 (lowest band), so the 6-seed
+    # mean's sigma ~0.06; 10 %
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
@@ -56,6 +59,8 @@ def test_road_velocity_is_white_at_the_iso_level():
         f, S = sig.welch(w, fs=fs, nperseg=4096)
         levels.append(np.mean(S[(f > 2) & (f < 20)]))
     expected = (2 * math.pi * 0.1) ** 2 * 1024e-6 * V
+    # 4 seeds x 57 Welch segments over 37 bins: per-seed spread measured 3.5 % (seeds 0-3), so the mean's
+    # sigma ~1.7 %; 5 % ~ 3 sigma
     assert np.mean(levels) == pytest.approx(expected, rel=0.05)
 
 
@@ -66,6 +71,8 @@ def test_iso_reproducible_and_class_scaling():
     c = R.iso8608("C", 30, 5, 8).displacement(t)
     d = R.iso8608("D", 30, 5, 7).displacement(t)
     np.testing.assert_array_equal(a, b)
+    # two seeds of a class-C road (displacement rms of the order of 1 cm) differ by about that; 1 mm is
+    # far below it
     assert np.max(np.abs(a - c)) > 1e-3
     np.testing.assert_allclose(d, 2 * a, rtol=1e-12, atol=1e-15)   # 4x PSD -> 2x amplitude
     assert a[0] == 0.0
@@ -76,16 +83,20 @@ def test_bump_shape_and_energy(default_params):
     road = R.bump(p)
     V = 30 / 3.6
     t_half = 2.5 / V
+    # cos(pi) at the bump's crest: a few ulps
     assert road.displacement(np.array([t_half]))[0] == pytest.approx(0.1, rel=1e-12)
+    # outside the bump the displacement is exactly 0; approx is only for the list comparison
     assert road.displacement(np.array([0.0, 5 / V + 0.1])).tolist() == pytest.approx([0.0, 0.0])
     # rho = Am^2 pi^2 V / (2 L) (docs/design-notes.md#energy-to-peak-guarantee) = 0.0822 m^2/s
     assert road.energy(1e-5) == pytest.approx(0.1**2 * math.pi**2 * V / 10, rel=1e-6)
+    # the design notes quote 0.0822 m^2/s (3 significant digits: +-5e-5); abs 1e-4
     assert road.energy(1e-5) == pytest.approx(0.0822, abs=1e-4)
 
 
 def test_step_and_sweep():
     st = R.step(height=0.04, speed_kmh=36, rise_length=0.05, duration=1.0, t_start=0.1)
     x = st.displacement(np.array([0.0, 0.1, 0.1025, 0.2, 0.9]))
+    # the ramp evaluated at its breakpoints: a few ulps of 0.04 m (~1e-17); atol 1e-12 m
     np.testing.assert_allclose(x, [0, 0, 0.02, 0.04, 0.04], atol=1e-12)
     w = st.velocity_avg(np.linspace(0, 1, 10001))
     assert w.max() == pytest.approx(10 * 0.04 / 0.05, rel=1e-9)   # V h / rise_length
@@ -105,8 +116,10 @@ def test_bad_iso_inputs(kw, field):
 
 def test_from_params(default_params):
     r = R.from_params(default_params, "iso8608", iso_class="B", duration=2.0)
+    # a division of decimals: 1 ulp; approx's default rel 1e-6 is slack only
     assert r.name == "iso8608-B" and r.duration == 2.0 and r.speed == pytest.approx(30 / 3.6)
     b = R.from_params(default_params, "bump", speed_kmh=60)
+    # a division of decimals: 1 ulp; approx's default rel 1e-6 is slack only
     assert b.speed == pytest.approx(60 / 3.6)
     with pytest.raises(ConfigError):
         R.from_params(default_params, "gravel")

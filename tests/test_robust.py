@@ -36,9 +36,12 @@ def test_box_and_vertices_of_the_default():
     prm = P.load(None)
     b = R.box(prm)
     assert b["ms"][1:] == (320.0, 450.0)
+    # box corners = nominal x (1 +- fraction), decimals through one product: 1 ulp; approx's default rel 1e-6
+    # is slack only
     assert b["ks"][1:] == pytest.approx((16200.0, 19800.0))
     assert b["cs"][1:] == pytest.approx((800.0, 1200.0))
     assert b["ku"][1:] == pytest.approx((170000.0, 230000.0))
+    # (the same: nominal x (1 +- fraction), one rounding each)
     assert b["resistance"][1:] == pytest.approx((0.736, 1.104))
     assert b["phi"][1:] == pytest.approx((85.5, 94.5))
     vs = R.vertices(prm)
@@ -105,6 +108,7 @@ def test_robust_s1_is_stable_and_within_the_bump_constraints_at_every_vertex(rob
     # notes state); at 9.8-10 cm the current loop's overshoot above the clamp reaches 1.0003 umax
     fd = R.fixed_design(robust_s1, prm)
     nom = P.override(prm, "bump", height=0.095)
+    # the README quotes 0.0742 m^2/s (3 significant digits: +-0.07 %); rel 1e-3
     assert nom.rho_bump == pytest.approx(0.0742, rel=1e-3)
     for v in R.vertices(prm):
         r = R.evaluate_point(fd, nom, v, road_duration=0.05)
@@ -120,6 +124,8 @@ def test_evaluate_agrees_with_python_control_at_a_vertex(robust_s1):
     fd = R.fixed_design(robust_s1, prm)
     got = R.evaluate_point(fd, prm, v, road_duration=0.5)
     re, ratios = _vertex_check(robust_s1, prm, v)
+    # eigenvalues of the same vertex loop formed twice (cond of the slowest pole ~1e3): ~1e-13; 1e-6 is the
+    # table's digits
     assert got["max_real_pole"] == pytest.approx(re, rel=1e-6)
     # the sampled-data loop with the current loop (evaluate_point) against the continuous loop with
     # an ideal force (python-control): the stroke within 5 %; the tyre load, which the current
@@ -145,6 +151,8 @@ def test_cli_worst_case_table_of_the_default_s1(tmp_path):
     G = control.ss(cl.A, cl.B, cl.Cz, cl.Dz)
     om = np.logspace(-1, 4, 4000)
     peak = np.max(np.abs(G(1j * om)))
+    # a 4000-point grid is a lower bound of the norm (1e-6: rounding) and lands within 1 % of the peak at this
+    # density
     assert peak <= w["worst"] * (1 + 1e-6) and peak >= w["worst"] * 0.99
     h = _cli("robust", "--scheme", "S1", "--config", str(cfg), "--road-duration", "0.5")
     assert h.returncode == 0 and "H-infinity" in h.stdout and "worst at" in h.stdout

@@ -48,11 +48,14 @@ def test_c_kernel_equals_python_loop(default_params, scheme, upper):
     b = simulate(p, road, up if upper == "continuous" or up is None else _Wrapped(up),
                  lo if scheme.startswith("passive") else _Wrapped(lo), engine="python", label=scheme)
     assert a.engine == "c" and b.engine == "python"
+    # summation order of the plant's dot products (C loop vs numpy), ~1e-16 per step through a stable plant
+    # (the SIL replay bound gives ~1e-13); 1e-9, atol at zero crossings
     np.testing.assert_allclose(a.states, b.states, rtol=1e-9, atol=1e-13)
     np.testing.assert_allclose(a.current, b.current, rtol=1e-9, atol=1e-12)
     ma, mb = _floats(metrics(a)), _floats(metrics(b))
     for k in ma:
         if k != "energy_balance_rel_error":
+            # metrics of states that agree to <= 1e-13 (above): 1e-9 relative, abs for metrics that are 0
             assert ma[k] == pytest.approx(mb[k], rel=1e-9, abs=1e-12), k
 
 
@@ -101,10 +104,13 @@ def test_passive_short_matches_independent_integrator(default_params):
     wfun = lambda t: (Am / 2) * (2 * np.pi * V / Lb) * np.sin(2 * np.pi * V * t / Lb) if V * t < Lb else 0.0
     res = run(p, "passive-short", road, substeps=2)
     t_eval = res.t[::500]
+    # Radau to rtol 1e-10: the reference is 1e6 x more accurate than the 1e-4 the comparison allows
     sol = solve_ivp(_paper_ode(p), (0, res.t[-1]), np.zeros(5), method="Radau", t_eval=t_eval,
                     args=(0.0, wfun), rtol=1e-10, atol=1e-13, max_step=1e-3)
     ours = np.column_stack([res.states, res.current])[::500]
     scale = np.max(np.abs(sol.y.T), axis=0)
+    # Radau to rtol 1e-10 vs the exact ZOH of the step-averaged road: the averaging is O(h^2) at h = 50 us;
+    # 1e-4 of each state's scale
     assert np.max(np.abs(ours - sol.y.T) / scale) < 1e-4
 
 
@@ -126,6 +132,8 @@ def test_continuous_upper_close_to_sampled(default_params):
     mc = metrics(run(p, "S1", road, upper="continuous"))
     md = metrics(run(p, "S1", road))
     for k in ("peak_body_acc", "peak_stroke_ratio", "rms_body_acc_wk"):
+        # sampled (1 kHz Tustin) vs continuous controller: <= (w ts)^2 ~ 0.5 % at the 11 Hz mode, plus the
+        # one-sample hold; 5 %
         assert md[k] == pytest.approx(mc[k], rel=0.05), k
 
 

@@ -49,6 +49,7 @@ def slicot_hinf(sys) -> float:
     from slycot import ab13dd
     A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    # SLICOT ab13dd's own relative accuracy
     gpeak, fpeak = ab13dd("C", "I", "N", "D", n, m, p, A, np.eye(n), B, C, D, tol=1e-10)
     return float(gpeak)
 
@@ -62,13 +63,16 @@ def test_feasible_verified_and_independently_checked(default_params, scheme, mod
     assert np.max(np.linalg.eigvals(cl.A).real) < 0, "closed loop unstable"
     h_sweep = sweep_hinf(clz)
     h_slicot = slicot_hinf(clz)
+    # SLICOT (tol 1e-10) vs a golden-section sweep to xatol 1e-10 at a peak of curvature ~1: both ~1e-10; 1e-6
     assert h_slicot == pytest.approx(h_sweep, rel=1e-6)
     assert h_sweep <= d.gamma * (1 + 1e-3)
+    # the package's bisection is to 2e-9 relative (verify.hinf_norm rtol 1e-9); 1e-6 is slack
     assert d.verification.hinf_norm == pytest.approx(h_slicot, rel=1e-6)
     # generalized-H2 from a Gramian computed here
     A4, B4, C4 = (np.asarray(m) for m in (cl.A, cl.B, cl[nz:nz + 3, :].C))
     W = sla.solve_continuous_lyapunov(A4, -B4 @ B4.T)
     g = np.sqrt(np.diag(C4 @ W @ C4.T))
+    # Lyapunov solves of the same loop: cond(W) ~1e3 x eps ~ 1e-13; 1e-6 is slack
     assert np.allclose(d.verification.gh2_norms, g, rtol=1e-6)
     assert d.solver["status"] in ("optimal", "optimal_inaccurate")
 
@@ -108,6 +112,7 @@ def test_rigorous_infeasible_with_envelope(default_params):
     # docs/design-notes.md#energy-to-peak-guarantee states best worst-case peak sqrt(rho_bump t*) = 1.92
     # (3 digits: +/- 0.005); the largest bump is then the 10 cm bump divided by it, 5.2 cm
     assert env["best_peak"] == pytest.approx(1.92, abs=0.005)
+    # the notes quote 1.92 with 3 digits (+-0.005); the height is 0.1 m divided by it
     assert env["bump_height_max_m"] == pytest.approx(default_params.bump.height / 1.92, rel=0.005 / 1.92 + 1e-9)
     # independent bracket: the envelope design (rigorous, rho = 0.98 rho_max) has peaks <= 1 at its
     # rho, so its energy-to-peak gains (Gramian computed here from python-control's LFT) give, at the
@@ -120,8 +125,10 @@ def test_rigorous_infeasible_with_envelope(default_params):
     worst = math.sqrt(default_params.rho_bump) * float(np.max(np.sqrt(np.diag(C4 @ W @ C4.T))))
     margin = d.rho / env["rho_max"]
     assert env["best_peak"] * (1 - 1e-6) <= worst <= env["best_peak"] / math.sqrt(margin) * (1 + 1e-6)
+    # closed forms of the same rho_max: a few ulps
     assert env["bump_height_max_m"] == pytest.approx(
         0.1 * math.sqrt(env["rho_max"] / default_params.rho_bump), rel=1e-12)
+    # closed forms of the same rho_max: a few ulps; 1e-9 is slack
     assert env["best_peak"] == pytest.approx(math.sqrt(default_params.rho_bump / env["rho_max"]), rel=1e-9)
 
 
@@ -134,6 +141,7 @@ def bump_velocity(height, length, speed, t):
 
 def test_rigorous_at_envelope_keeps_bump_peaks_below_one(default_params):
     d = synthesize_cached(default_params, "S1", "rigorous", True)
+    # peaks are <= 1 up to the LMIs' margin 1e-7 and clarabel's 1e-8 feasibility tolerance; 1e-6 = 10 x
     assert np.max(d.verification.peak_bounds) <= 1 + 1e-6
     height = default_params.bump.height * math.sqrt(d.rho / default_params.rho_bump)
     cl, nz = lft_closed_loop(default_params, "S1", d.controller)
@@ -190,10 +198,14 @@ def test_reproducible_across_processes_hash_seeds_and_blas_kernels():
     b = _synth_in_child(PYTHONHASHSEED="4242")
     for k in "ABCD":
         x, y = np.array(a[k]), np.array(b[k])
+        # two processes, other hash seeds and BLAS kernels: the LMI solution moves by the solver's 1e-9
+        # tolerance times cond ~1
         assert np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.max(np.abs(x)))
     kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
     assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"
     c = _synth_in_child(PYTHONHASHSEED="7", OPENBLAS_CORETYPE=kernel)
+    # gamma of two processes/BLAS kernels: clarabel stops at a 1e-8 relative gap and the optimum is unique in
+    # gamma; 1e-5
     assert c["gamma"] == pytest.approx(a["gamma"], rel=1e-5)
 
 
@@ -202,6 +214,8 @@ def test_pole_region_is_respected(default_params):
                      max_angle_deg=75.0)
     d = synthesize(prm, "S1", "hinf")
     poles = d.verification.closed_loop_poles
+    # the pole-region LMIs hold to clarabel's 1e-8 feasibility and the 1e-7 margin; the eigenvalues to ~1e-13;
+    # 1e-6
     assert np.max(np.abs(poles)) <= 800.0 * (1 + 1e-6)
     assert np.max(poles.real) <= -2.0 * (1 - 1e-6)
     # damping sector: |Im| <= tan(75 deg) |Re|, i.e. damping ratio >= cos(75 deg)
@@ -231,6 +245,8 @@ def test_scs_is_selectable_and_judged_by_the_independent_check(default_params):
     ok = np.max(np.linalg.eigvals(cl.A).real) < 0 and slicot_hinf(cl[:nz, :]) <= sol.gamma * (1 + 1e-3)
     if ok:
         d = synthesize(prm, "S1", "hinf")
+        # SCS stops at its 1e-6..1e-4 tolerances (first-order solver), so its gamma is good to ~1e-4; 1e-3 =
+        # design.hinf_tolerance
         assert d.solver["name"] == "scs" and d.verification.hinf_norm <= d.gamma * (1 + 1e-3)
     else:
         with pytest.raises(VerificationError) as ei:
