@@ -315,16 +315,44 @@ def _pytest(copy: Path, args: list[str], timeout: float) -> subprocess.Completed
                           text=True, timeout=timeout)
 
 
-def _regenerate(copy: Path, timeout: float) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codegen"], cwd=copy, env=_env(copy), capture_output=True,
-                          text=True, timeout=timeout)
+# `python -m codegen` that also writes, at exit, the package files it imported (relative paths)
+_PROBE = ("import atexit, json, runpy, sys\n"
+          "def _dump():\n"
+          "    mods = [m.__file__ for n, m in list(sys.modules.items()) if n.split('.')[0] == 'codegen'\n"
+          "            and getattr(m, '__file__', None)]\n"
+          "    open(out, 'w').write(json.dumps(mods))\n"
+          "atexit.register(_dump)\n"
+          "out = sys.argv[1]; sys.argv = ['codegen']\n"
+          "runpy.run_module('codegen', run_name='__main__')\n")
 
 
-def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, timeout: float,
+def _regenerate(copy: Path, timeout: float, probe: Path | None = None) -> subprocess.CompletedProcess:
+    cmd = ["-c", _PROBE, str(probe)] if probe is not None else ["-m", "codegen"]
+    return subprocess.run([sys.executable, *cmd], cwd=copy, env=_env(copy), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _tar_dir(root: Path) -> bytes:
+    """``root`` (the regenerated base) as an uncompressed tar archive, caches left out."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for p in sorted(root.rglob("*")):
+            rel = p.relative_to(root)
+            if p.is_file() and not SKIP_PARTS.intersection(rel.parts) and p.suffix != ".pyc":
+                tar.add(p, arcname=str(rel), recursive=False)
+    return buf.getvalue()
+
+
+def run_mutant(m: dict, archive: bytes, killers: list[str], regenerate: bool, fallback: bool, timeout: float,
                excluded: tuple[str, ...] = ()) -> dict:
-    """One mutant on a worker (``m`` is :class:`Mutant` as a dict): unpack, mutate, regenerate, test."""
+    """One mutant on a worker (``m`` is :class:`Mutant` as a dict): unpack, mutate, regenerate, test.
+
+    ``regenerate`` False: the generator does not import the mutated module (the baseline recorded
+    what it imports), so the archive's generated/, regenerated from the unmutated code, is already
+    what the mutated code generates."""
     t0 = time.monotonic()
-    res = {"id": m["id"], "killed": False, "by": None, "stage": None, "killer": None, "host": os.uname().nodename}
+    res = {"id": m["id"], "killed": False, "by": None, "stage": None, "killer": None, "regenerated": regenerate,
+           "host": os.uname().nodename}
     with tempfile.TemporaryDirectory(prefix=f"mutation.{m['id']}.") as tmp:
         copy = Path(tmp)
         try:
@@ -338,8 +366,8 @@ def run_mutant(m: dict, archive: bytes, killers: list[str], fallback: bool, time
                     return dict(res, seconds=time.monotonic() - t0)
                 text = text.replace(old, new, 1)
             f.write_text(text)
-            gen = _regenerate(copy, timeout)
-            if gen.returncode != 0:
+            gen = _regenerate(copy, timeout) if regenerate else None
+            if gen is not None and gen.returncode != 0:
                 last = (gen.stderr.strip().splitlines() or ["?"])[-1].replace(tmp, "<tmp>")
                 res.update(killed=True, stage="generation", by=f"generation (exit {gen.returncode}): {last[:160]}")
                 return dict(res, seconds=time.monotonic() - t0)
@@ -373,7 +401,7 @@ def baseline(archive: bytes, killers: dict[str, list[str]], timeout: float, base
     Returns (error or None, the node ids that passed). Stale ids (no longer collected) are dropped
     from ``killers`` in place, with a warning."""
     _unpack(archive, base)
-    gen = _regenerate(base, timeout)
+    gen = _regenerate(base, timeout, probe=base / ".mutation-generator-imports.json")
     if gen.returncode != 0:
         return f"generation exit {gen.returncode}: {gen.stderr.strip()[-300:]}", set()
     ids = sorted({k for ks in killers.values() for k in ks})
@@ -421,7 +449,7 @@ def fan_out(fn, items: list, args: tuple, scheduler: str | None, workers: int, o
 
     from distributed import Client, LocalCluster, as_completed
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
@@ -501,6 +529,7 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     t0 = time.monotonic()
     archive = snapshot()
+    generator_files: set[str] | None = None     # package files the generator imports (None: unknown)
     excluded = tuple(args.deselect)
     killers = {m.id: [k for k in killers.get(m.id, []) if not k.startswith(excluded or ("\0",))] for m in sel}
     results: list[dict] = []
@@ -514,6 +543,12 @@ def main(argv=None) -> int:
             if err:
                 print(f"baseline: {err}", file=sys.stderr)
                 return 2
+            probe = base / ".mutation-generator-imports.json"
+            b = base.resolve()
+            generator_files = {str(Path(f).resolve().relative_to(b)) for f in json.loads(probe.read_text())
+                               if Path(f).resolve().is_relative_to(b)}
+            probe.unlink()
+            archive = _tar_dir(base)            # with generated/ regenerated from the unmutated code
             print(f"baseline: unmutated snapshot regenerated, its {len(passed)} killing tests pass "
                   f"({t_base:.0f} s)", flush=True)
 
@@ -522,8 +557,11 @@ def main(argv=None) -> int:
             tag = "killed  " if r["killed"] else "SURVIVED"
             print(f"{tag} {r['id']:34s} {r['seconds']:6.1f} s  {r['by'] or ''}", flush=True)
 
-        items = [(dict(asdict(m), edits=[list(e) for e in m.edits], tests=list(m.tests)), killers[m.id])
-                 for m in sel]
+        def needs_regeneration(m: Mutant) -> bool:
+            # templates and data are read, not imported: always regenerate for them
+            return generator_files is None or not m.file.endswith(".py") or m.file in generator_files
+        items = [(dict(asdict(m), edits=[list(e) for e in m.edits], tests=list(m.tests)), killers[m.id],
+                  needs_regeneration(m)) for m in sel]
         fan_out(run_mutant, items, (archive, not args.no_fallback, args.timeout, excluded), args.scheduler,
                 args.workers, show)
         # a kill by a test the baseline did not run counts only if that test passes unmutated
@@ -544,7 +582,10 @@ def main(argv=None) -> int:
     named_killed = [r["id"] for r in results if r["killed"] and r["id"] in named]
     score = killed / len(results) if results else 0.0
     workers = "synchronous" if args.scheduler == "synchronous" else (args.scheduler or f"LocalCluster x {args.workers}")
-    print(f"\nmutation score: {killed}/{len(results)} killed = {100 * score:.1f} % "
+    regen = sum(bool(r.get("regenerated")) for r in results)
+    print(f"\ngenerated/ regenerated from the mutated code for {regen} mutants; for {len(results) - regen} the "
+          "generator does not import the mutated module (its output is the unmutated one)")
+    print(f"mutation score: {killed}/{len(results)} killed = {100 * score:.1f} % "
           f"(issue-14 mutants: {len(named_killed)}/{len(named)} killed), {seconds:.0f} s "
           f"(baseline {t_base:.0f} s) on {workers}; load average {load0[0]:.2f} at the start, "
           f"{load1[0]:.2f} at the end, {os.cpu_count()} cores")
@@ -560,7 +601,8 @@ def main(argv=None) -> int:
             "survivors": [{"id": s, "breaks": next(x for x in MUTANTS if x.id == s).breaks,
                            "reason": SURVIVOR_REASONS.get(s, "no reason recorded yet")} for s in survivors],
             "seconds": round(seconds, 1), "baseline_seconds": round(t_base, 1), "fan_out": workers,
-            "fallback": not args.no_fallback, "deselected": list(excluded), "loadavg_start": load0, "loadavg_end": load1,
+            "fallback": not args.no_fallback, "deselected": list(excluded), "regenerated": regen,
+            "generator_imports": sorted(generator_files) if generator_files is not None else None, "loadavg_start": load0, "loadavg_end": load1,
             "cores": os.cpu_count(), "results": results}, indent=1) + "\n")
     if args.record_killers:
         rec = load_killers()
