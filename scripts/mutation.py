@@ -5,7 +5,8 @@ Each mutant is one (or a few) exact textual replacements in one file, with what 
 harness
 
 0. takes one snapshot of the checkout (tracked and untracked, not ignored, files; uncommitted edits
-   included) as a tar archive, which every dask worker unpacks, so workers need no shared folder;
+   included) as a tar archive, scattered once to every dask worker, which unpacks it per mutant (so
+   workers need no shared folder);
 1. baseline: unpacks the snapshot, regenerates ``generated/`` and runs every recorded killing test
    (``scripts/mutation-killers.json``) on the unmutated code: a test that fails anyway would give
    false kills. A mutant killed by a test outside that set has the test re-run on the unmutated
@@ -13,8 +14,12 @@ harness
 2. per mutant, on a worker: unpacks the snapshot, applies the mutant, regenerates ``generated/``
    from the mutated code (``python -m codegen``), so that the byte comparison with committed output
    cannot be what kills it (if the generator itself refuses, e.g. because a packaged design no
-   longer verifies, the mutant counts as killed "by generation"); then runs, each with ``pytest -x``
-   (stop at the first failing test):
+   longer verifies, the mutant counts as killed "by generation"). Only what is needed: the
+   baseline's generation records the package modules the generator imports, and a mutant of a
+   module outside that set (energy, road, E2E, the fixed-point plan and model today) keeps the
+   snapshot's generated/, which the baseline regenerated from the unmutated code and which is
+   therefore what the mutated code generates too (templates are always regenerated). Then it runs,
+   each with ``pytest -x`` (stop at the first failing test):
 
    a. the mutant's recorded killing tests (node ids, from the last run), so the test that killed it
       last time runs first and a kill costs one short pytest run;
@@ -39,6 +44,8 @@ Usage::
     python scripts/mutation.py --report mutation.json     # all mutants, 2 workers
     python scripts/mutation.py --list                     # the mutants, and a check that each applies once
     python scripts/mutation.py --only fixed-si-voltage-scale,kaw-halved --workers 1
+    python scripts/mutation.py --scheduler tcp://host:8786                # an existing dask cluster
+    python scripts/mutation.py --deselect tests/test_x.py::test_broken     # leave out a test failing unmutated
 """
 
 from __future__ import annotations

@@ -102,7 +102,10 @@ def test_step_and_sweep():
     assert w.max() == pytest.approx(10 * 0.04 / 0.05, rel=1e-9)   # V h / rise_length
     sw = R.sine_sweep(amplitude=0.01, f_start=1, f_end=10, duration=5)
     xs = sw.displacement(np.linspace(0, 5, 50001))
-    assert xs[0] == 0 and abs(xs[-1]) < 1e-12 and 0.009 < np.max(np.abs(xs)) <= 0.01
+    # the envelope is 0 at both ends (|xs[-1]| only the round-off of the phase, ~1e-16 m); between the
+    # fades the sampled peak of a <= 10 Hz sine at 0.1 ms is within 1 - cos(pi 10 Hz 0.1 ms) ~ 5e-6 of A
+    A = 0.01
+    assert xs[0] == 0 and abs(xs[-1]) < 1e-12 and A * (1 - 1e-4) < np.max(np.abs(xs)) <= A
 
 
 @pytest.mark.parametrize("kw, field", [({"iso_class": "Z"}, "--class"), ({"speed_kmh": -5}, "--speed"),
