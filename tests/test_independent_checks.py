@@ -192,7 +192,7 @@ def test_recovered_power_recomputed_from_the_series_and_pinned_for_s1(prm):
     change L (I_end^2 - I_0^2) / 2 / T (the power balance of the same note; U is held over each step,
     so the rectangle rule on U I is exact only to the current's variation: tolerance 1 %,
     Richardson-estimated too). The design note pins S1 on 20 s of class-C road at 30 km/h, seed 0:
-    +11.2 W (3 significant digits: +/- 0.05 W)."""
+    +11.3 W (3 significant digits: +/- 0.05 W; 11.2 W before the minimum damping ratio 0.05)."""
     r = simulate.run(prm, "S1", road.iso8608("C", 30.0, 20.0, 0))
     m = energy.metrics(r, prm)
     phi, R, L = prm.motor.phi, prm.motor.resistance, prm.motor.inductance
@@ -214,7 +214,7 @@ def test_recovered_power_recomputed_from_the_series_and_pinned_for_s1(prm):
     # the terminal power from the trapezoid of U I (U piecewise constant) vs the exact per-step quadrature:
     # O((w h)^2); 1 %
     assert m["avg_power_regen_w"] == pytest.approx(term + mag, rel=0.01)
-    assert round(m["avg_power_regen_w"], 1) == 11.2
+    assert round(m["avg_power_regen_w"], 1) == 11.3
 
 
 # ---- atomic writes ----------------------------------------------------------------------------------
