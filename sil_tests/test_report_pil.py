@@ -170,6 +170,7 @@ def test_pil_section_counts_agree_with_independent_measurements(precision, targe
         r = rows[key]
         assert int(r["calls"]) == v.size
         assert int(r["worst"]) == int(v.max()) and int(r["least"]) == int(v.min())
+        # the page prints the mean with two decimals: half a unit of the last digit (0.005) + rounding
         assert float(r["mean"]) == pytest.approx(float(v.mean()), abs=0.006)
         offset = 0 if key[1] == "road" else (n_road if key[0] == "upper" else n_road * ratio)
         assert int(r["worst-call"]) == int(np.argmax(v)) + offset
