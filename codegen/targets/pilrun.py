@@ -25,7 +25,6 @@ are not (measured over this sequence, instructions not cycles): docs/design-note
 from __future__ import annotations
 
 import hashlib
-import re
 import subprocess
 import tempfile
 from pathlib import Path
