@@ -59,6 +59,8 @@ def test_manifest_content():
     np.testing.assert_array_equal(np.array(m["discrete"]["Ad"]), dd.Ad)
     np.testing.assert_array_equal(np.array(m["discrete"]["Dd"]), dd.Dd)
     assert set(m["controller"]) == {"A", "B", "C", "D"}
+    # manifest floats are repr (round-trip exact) of the same synthesis: identical up to BLAS order, 1e-9 is
+    # slack
     np.testing.assert_allclose(np.array(m["controller"]["A"]), dd.design.controller.A, rtol=1e-9)
     # the manifest's discrete matrices realize the same controller as the continuous one sampled
     from scipy.signal import cont2discrete
@@ -69,7 +71,10 @@ def test_manifest_content():
         z = np.exp(1j * th)
         g0 = C @ np.linalg.solve(z * np.eye(4) - A, B) + D
         g1 = Cd @ np.linalg.solve(z * np.eye(4) - Ad, Bd) + Dd
+        # Tustin maps z = e^{j th} to the continuous s = (2/ts) tan(th/2) j only through the prewarp; 1e-6:
+        # the 4x4 solves, cond ~1e4
         np.testing.assert_allclose(g1, g0, rtol=1e-6)
+    # the manifest stores repr floats of the same values: equal; approx's default rel 1e-6 is slack only
     assert m["current_loop"]["Kd"] == pytest.approx(list(dd.current_loop.Kd))
     assert m["limits"]["i_max_A"] == pytest.approx(1000 / 90) and m["limits"]["u_max_V"] == 48.0
     names = {f["name"] for f in m["functions"]}
@@ -153,15 +158,20 @@ def test_templates_found():
 
 
 def test_real_pole_pair_rows_have_the_2x2_shape_in_float_on_the_host():
-    """S3 has two real poles (x0, x1) and one complex pair: in float on the host their rows also
-    multiply the zero coupling (so every row has the same shape and vectorizes, bench/codegen.py);
-    double and S1's two complex pairs keep the structural zeros out."""
-    dd = _em("S3").discrete
+    """S3 designed with the disk alone (no minimum damping) has two real poles (x0, x1) next to each
+    other and one complex pair: in float on the host their rows also multiply the zero coupling (so
+    every row has the same shape and vectorizes, bench/codegen.py); double and S1's two complex pairs
+    keep the structural zeros out. (The packaged S3 orders real, pair, real by |z|: nothing to pair.)"""
+    prm = P.override(P.load(None), "design.pole_region", min_damping_ratio=0.0)
+    em3, ed3 = build(prm, "S3"), build(prm, "S3", precision="double")
+    dd = em3.discrete
     assert dd.Ad[0, 1] == 0.0 and dd.Ad[1, 0] == 0.0 and dd.Ad[2, 3] != 0.0
-    f3 = _em("S3").files["regen_s3_upper.c"].decode()
+    f3 = em3.files["regen_s3_upper.c"].decode()
     assert "(AD[0][0] * x0) + (AD[0][1] * x1);" in f3 and "(AD[1][0] * x0) + (AD[1][1] * x1);" in f3
     assert "AD[0][2]" not in f3 and "AD[2][0]" not in f3
-    d3 = _em("S3", "double").files["regen_s3_upper.c"].decode()
+    p3 = _em("S3").files["regen_s3_upper.c"].decode()   # packaged: no adjacent real poles, no pairing
+    assert "AD[0][1]" not in p3 and "AD[1][0]" not in p3
+    d3 = ed3.files["regen_s3_upper.c"].decode()
     assert "AD[0][1]" not in d3 and "AD[1][0]" not in d3 and "(AD[0][0] * x0);" in d3
     assert "AD[0][2]" not in _em("S1").files["regen_s1_upper.c"].decode()
 

@@ -49,6 +49,7 @@ def slicot_hinf(sys) -> float:
     from slycot import ab13dd
     A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    # SLICOT ab13dd's own relative accuracy
     gpeak, fpeak = ab13dd("C", "I", "N", "D", n, m, p, A, np.eye(n), B, C, D, tol=1e-10)
     return float(gpeak)
 
@@ -62,13 +63,16 @@ def test_feasible_verified_and_independently_checked(default_params, scheme, mod
     assert np.max(np.linalg.eigvals(cl.A).real) < 0, "closed loop unstable"
     h_sweep = sweep_hinf(clz)
     h_slicot = slicot_hinf(clz)
+    # SLICOT (tol 1e-10) vs a golden-section sweep to xatol 1e-10 at a peak of curvature ~1: both ~1e-10; 1e-6
     assert h_slicot == pytest.approx(h_sweep, rel=1e-6)
     assert h_sweep <= d.gamma * (1 + 1e-3)
+    # the package's bisection is to 2e-9 relative (verify.hinf_norm rtol 1e-9); 1e-6 is slack
     assert d.verification.hinf_norm == pytest.approx(h_slicot, rel=1e-6)
     # generalized-H2 from a Gramian computed here
     A4, B4, C4 = (np.asarray(m) for m in (cl.A, cl.B, cl[nz:nz + 3, :].C))
     W = sla.solve_continuous_lyapunov(A4, -B4 @ B4.T)
     g = np.sqrt(np.diag(C4 @ W @ C4.T))
+    # Lyapunov solves of the same loop: cond(W) ~1e3 x eps ~ 1e-13; 1e-6 is slack
     assert np.allclose(d.verification.gh2_norms, g, rtol=1e-6)
     assert d.solver["status"] in ("optimal", "optimal_inaccurate")
 
@@ -78,7 +82,13 @@ def test_s1_hinf_sits_on_the_invariant_point_limit(default_params):
     v = default_params.vehicle
     limit = math.sqrt(v.ku / v.mu) * v.mu / v.ms
     d = synthesize_cached(default_params, "S1", "hinf")
-    assert limit * (1 - 1e-6) <= d.verification.hinf_norm <= limit * (1 + 2e-3)
+    # below the limit only by the accuracy of the norm's bisection (2 x its rtol 1e-9, verify.hinf_norm)
+    assert limit * (1 - 2e-9) <= d.verification.hinf_norm
+    # above it by what the LMIs are solved to: every strict LMI is imposed as >= lmi_margin I (1e-7)
+    # and clarabel stops at a 1e-8 relative gap, which lift gamma by O(lmi_margin) relative (measured
+    # 5.2e-8); 10 x lmi_margin. The verified norm is <= gamma up to the bisection's accuracy.
+    assert d.gamma <= limit * (1 + 10 * default_params.design.lmi_margin)
+    assert d.verification.hinf_norm <= d.gamma * (1 + 2e-9)
 
 
 def test_paper_mode_is_labelled_heuristic(default_params):
@@ -99,23 +109,32 @@ def test_rigorous_infeasible_with_envelope(default_params):
     res = ei.value.result
     assert res["feasible"] is False
     env = res["envelope"]
-    # docs/design-notes.md#energy-to-peak-guarantee states best worst-case peak sqrt(rho_bump t*) = 1.92
-    # (3 digits: +/- 0.005); the largest bump is then the 10 cm bump divided by it, 5.2 cm
-    assert env["best_peak"] == pytest.approx(1.92, abs=0.005)
-    assert env["bump_height_max_m"] == pytest.approx(default_params.bump.height / 1.92, rel=0.005 / 1.92 + 1e-9)
+    # docs/design-notes.md#energy-to-peak-guarantee states best worst-case peak sqrt(rho_bump t*) = 1.95
+    # (3 digits: +/- 0.005); the largest bump is then the 10 cm bump divided by it, 5.1 cm
+    assert env["best_peak"] == pytest.approx(1.95, abs=0.005)
+    assert env["bump_height_max_m"] == pytest.approx(default_params.bump.height / 1.95, rel=0.005 / 1.95 + 1e-9)
     # independent bracket: the envelope design (rigorous, rho = 0.98 rho_max) has peaks <= 1 at its
     # rho, so its energy-to-peak gains (Gramian computed here from python-control's LFT) give, at the
-    # bump's energy, a worst case between the optimum best_peak (no controller beats it) and
-    # best_peak / sqrt(0.98) (1e-6: the Lyapunov solve and the solver's 1e-9 tolerances)
+    # bump's energy, a worst case between the optimum over all controllers (the envelope without a
+    # pole region, where the change of variables is exact: no controller beats it) and
+    # best_peak / sqrt(0.98) (1e-6: the Lyapunov solve and the solver's 1e-9 tolerances). With the
+    # pole region the common Lyapunov matrix makes best_peak conservative, so it is no lower bound.
     d = synthesize_cached(default_params, "S1", "rigorous", True)
     cl, nz = lft_closed_loop(default_params, "S1", d.controller)
     A4, B4, C4 = (np.asarray(m) for m in (cl.A, cl.B, cl[nz:nz + 3, :].C))
     W = sla.solve_continuous_lyapunov(A4, -B4 @ B4.T)
     worst = math.sqrt(default_params.rho_bump) * float(np.max(np.sqrt(np.diag(C4 @ W @ C4.T))))
     margin = d.rho / env["rho_max"]
-    assert env["best_peak"] * (1 - 1e-6) <= worst <= env["best_peak"] / math.sqrt(margin) * (1 + 1e-6)
+    free = P.override(default_params, "design.pole_region", disk_radius=0.0, min_damping_ratio=0.0)
+    with pytest.raises(InfeasibleDesign) as ef:
+        synthesize(free, "S1", "rigorous")
+    infimum = ef.value.result["envelope"]["best_peak"]
+    assert infimum <= env["best_peak"] * (1 + 1e-6)
+    assert infimum * (1 - 1e-6) <= worst <= env["best_peak"] / math.sqrt(margin) * (1 + 1e-6)
+    # closed forms of the same rho_max: a few ulps
     assert env["bump_height_max_m"] == pytest.approx(
         0.1 * math.sqrt(env["rho_max"] / default_params.rho_bump), rel=1e-12)
+    # closed forms of the same rho_max: a few ulps; 1e-9 is slack
     assert env["best_peak"] == pytest.approx(math.sqrt(default_params.rho_bump / env["rho_max"]), rel=1e-9)
 
 
@@ -128,6 +147,7 @@ def bump_velocity(height, length, speed, t):
 
 def test_rigorous_at_envelope_keeps_bump_peaks_below_one(default_params):
     d = synthesize_cached(default_params, "S1", "rigorous", True)
+    # peaks are <= 1 up to the LMIs' margin 1e-7 and clarabel's 1e-8 feasibility tolerance; 1e-6 = 10 x
     assert np.max(d.verification.peak_bounds) <= 1 + 1e-6
     height = default_params.bump.height * math.sqrt(d.rho / default_params.rho_bump)
     cl, nz = lft_closed_loop(default_params, "S1", d.controller)
@@ -139,8 +159,10 @@ def test_rigorous_at_envelope_keeps_bump_peaks_below_one(default_params):
     assert np.trapezoid(w**2, t) == pytest.approx(d.rho, rel=1e-3)
     peaks = np.max(np.abs(z), axis=0)
     assert np.all(peaks <= 1.0), peaks
-    # and the constraint actually binds somewhere near the limit (the test could fail)
-    assert np.max(peaks) > 0.5
+    # and the response is not degenerate (the test could fail): the bump is not the worst input of
+    # its energy, its largest peak sits at about half the worst-case bound (0.50 measured with the
+    # default pole region, 0.55 with the disk alone), so a quarter is far from both
+    assert np.max(peaks) > 0.25
 
 
 def test_rigorous_beyond_envelope_never_returns_a_design(default_params):
@@ -184,10 +206,14 @@ def test_reproducible_across_processes_hash_seeds_and_blas_kernels():
     b = _synth_in_child(PYTHONHASHSEED="4242")
     for k in "ABCD":
         x, y = np.array(a[k]), np.array(b[k])
+        # two processes, other hash seeds and BLAS kernels: the LMI solution moves by the solver's 1e-9
+        # tolerance times cond ~1
         assert np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.max(np.abs(x)))
     kernel = {"x86_64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
     assert kernel, f"no second OpenBLAS kernel known for {platform.machine()}: add one here"
     c = _synth_in_child(PYTHONHASHSEED="7", OPENBLAS_CORETYPE=kernel)
+    # gamma of two processes/BLAS kernels: clarabel stops at a 1e-8 relative gap and the optimum is unique in
+    # gamma; 1e-5
     assert c["gamma"] == pytest.approx(a["gamma"], rel=1e-5)
 
 
@@ -196,6 +222,8 @@ def test_pole_region_is_respected(default_params):
                      max_angle_deg=75.0)
     d = synthesize(prm, "S1", "hinf")
     poles = d.verification.closed_loop_poles
+    # the pole-region LMIs hold to clarabel's 1e-8 feasibility and the 1e-7 margin; the eigenvalues to ~1e-13;
+    # 1e-6
     assert np.max(np.abs(poles)) <= 800.0 * (1 + 1e-6)
     assert np.max(poles.real) <= -2.0 * (1 - 1e-6)
     # damping sector: |Im| <= tan(75 deg) |Re|, i.e. damping ratio >= cos(75 deg)
@@ -225,8 +253,37 @@ def test_scs_is_selectable_and_judged_by_the_independent_check(default_params):
     ok = np.max(np.linalg.eigvals(cl.A).real) < 0 and slicot_hinf(cl[:nz, :]) <= sol.gamma * (1 + 1e-3)
     if ok:
         d = synthesize(prm, "S1", "hinf")
+        # SCS stops at its 1e-6..1e-4 tolerances (first-order solver), so its gamma is good to ~1e-4; 1e-3 =
+        # design.hinf_tolerance
         assert d.solver["name"] == "scs" and d.verification.hinf_norm <= d.gamma * (1 + 1e-3)
     else:
         with pytest.raises(VerificationError) as ei:
             synthesize(prm, "S1", "hinf")
         assert "\n" not in str(ei.value)
+
+
+@pytest.mark.parametrize("scheme", ["S1", "S2", "S3"])
+def test_packaged_designs_have_the_minimum_damping_and_synth_json_reports_it(default_params, scheme):
+    """Issue 10 item 4: every closed-loop pole of the paper-mode designs has damping ratio >= 0.05
+    (the default design.pole_region.min_damping_ratio), recomputed here from python-control's LFT of
+    the packaged controller; `synth --json` reports the same figure for its fresh synthesis."""
+    import json
+    import subprocess
+    import sys
+
+    from codegen import designs
+    d = designs.design_for(default_params, scheme)
+    cl, _ = lft_closed_loop(default_params, scheme, d.controller)
+    poles = np.linalg.eigvals(np.asarray(cl.A))
+    zeta = float(np.min(-poles.real / np.abs(poles)))
+    # the sector LMI holds with the solver's 1e-9 feasibility margin; 1e-6 covers the eigenvalue
+    # computation of this well-conditioned 8x8 closed loop
+    assert zeta >= 0.05 * (1 - 1e-6)
+    out = subprocess.run([sys.executable, "-m", "codegen", "synth", "--scheme", scheme, "--json"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    js = json.loads(out)
+    assert js["pole_region"]["min_damping_ratio"] == 0.05
+    assert js["min_damping_ratio"] >= 0.05 * (1 - 1e-6)
+    # fresh synthesis and packaged design reach the same optimum in gamma; their damping agrees to
+    # the 10 digits the packaged controller keeps, through the pole sensitivity (1e-3 relative)
+    assert js["min_damping_ratio"] == pytest.approx(zeta, rel=1e-3)
