@@ -62,6 +62,7 @@ BUMP_SETTLE_S = 1.5           # simulated time after the bump (s)
 STATUS_NONFINITE = 1   # an input was NaN or infinite: safe output, state held
 STATUS_RANGE = 2       # an input was outside its plausibility range: safe output, state held
 STATUS_SATURATED = 4   # the output was limited (force -> current limit, or supply voltage)
+STATUS_OVERFLOW = 8    # an upper state was non-finite or beyond its range: safe output, state reset
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,8 @@ class DiscreteDesign:
     current_loop : :class:`~codegen.current_loop.CurrentLoopDesign` at ``ts_lower`` (Kd, kaw_d,
         u_max, i_max).
     ranges : :class:`InputRanges` used by the fault logic.
+    anti_windup : :class:`~codegen.antiwindup.UpperAntiWindup` of (Ad, Bd, Cd, Dd) as emitted: the
+        observer-form gain L and the guaranteed state bound (docs/design-notes.md#upper-anti-windup).
     """
 
     design: object
@@ -352,6 +355,7 @@ class DiscreteDesign:
     verification: DiscreteVerification
     current_loop: object
     ranges: InputRanges
+    anti_windup: object = None
 
     @property
     def realization_name(self) -> str:
@@ -456,7 +460,20 @@ def discretize(design, *, realization: str = "modal", upper_field: str = "sampli
     return DiscreteDesign(design=design, ts_upper=ts_u, ts_lower=ts_l, method=s.method,
                           prewarp_hz=s.prewarp_hz, delay=bool(s.delay), sampled=sampled,
                           realization=real, Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, verification=ver,
-                          current_loop=cl, ranges=ranges)
+                          current_loop=cl, ranges=ranges,
+                          anti_windup=upper_anti_windup(design.params, Ad, Bd, Cd, Dd, ranges))
+
+
+def upper_anti_windup(params, Ad, Bd, Cd, Dd, ranges: InputRanges | None = None):
+    """The anti-windup conditioning (:func:`codegen.antiwindup.condition`) of an upper controller
+    (Ad, Bd, Cd, Dd; u in N) for ``params.anti_windup``: y ranges from ``ranges`` (default
+    :meth:`InputRanges.for_params`), u_applied within +/- ``params.limits.umax`` (the applied force
+    the step is told is limited to what it may command)."""
+    from .antiwindup import condition
+    r = ranges if ranges is not None else InputRanges.for_params(params)
+    umax = float(params.limits.umax)
+    return condition(Ad, Bd, Cd, Dd, params.anti_windup, y_ranges=(r.stroke, r.body_velocity),
+                     u_max=umax, u_applied_max=umax)
 
 
 # ---- Python references of the generated C blocks -------------------------------------------------
@@ -466,16 +483,26 @@ class UpperReference:
     ``reset()``, ``step(y) -> i_ref``), in double precision with the emitted matrices.
 
     One step: if an input is NaN/Inf (status NONFINITE) or outside ``ranges`` (status RANGE), return
-    0 A and keep the state; otherwise u = Cd xi + Dd y (N), xi <- Ad xi + Bd y, and
-    i_ref = u / phi limited to +/- i_max (status SATURATED when limited). ``status`` holds the bits
-    of the last step, ``faults`` their OR since the last reset.
+    0 A and keep the state; otherwise i = (Cd xi + Dd y) / phi (A), xi <- Ad xi + Bd y, and when
+    |i| > i_max (status SATURATED) i_ref = +/- i_max and the anti-windup correction
+    xi <- xi + (phi L) (i_ref - i) (docs/design-notes.md#upper-anti-windup; only then, so an
+    unsaturated step is the plain update). If a state is then non-finite or beyond
+    :func:`codegen.antiwindup.state_limit` (status OVERFLOW) the state is reset to zero and 0 A
+    returned. ``applied(i_applied)``: the current actually applied during the last upper period
+    (the current loop was supply-limited): xi <- xi + (phi L) (clamp(i_applied) - i_ref_last).
+    ``status`` holds the bits of the last step, ``faults`` their OR since the last reset.
     """
 
     def __init__(self, dd: DiscreteDesign):
+        from .antiwindup import state_limit
         self.dd = dd
         self.ts = dd.ts_upper
         self.Ad, self.Bd = np.asarray(dd.Ad, float), np.asarray(dd.Bd, float)
         self.Cd, self.Dd = np.asarray(dd.Cd, float)[0], np.asarray(dd.Dd, float)[0]
+        aw = dd.anti_windup
+        self.law = (np.asarray(aw.L, float) * dd.phi) if aw is not None and aw.active else None
+        self.limit = (state_limit(aw.state_bound) if aw is not None and aw.state_bound is not None
+                      else None)
         self.reset()
 
     def reset(self) -> None:
@@ -483,6 +510,30 @@ class UpperReference:
         self.status = 0
         self.faults = 0
         self.force = 0.0
+        self.i_last = 0.0
+
+    def _guard(self) -> bool:
+        """True (and state reset, status OVERFLOW) if a state is non-finite or beyond its limit."""
+        bad = not np.all(np.isfinite(self.xi))
+        if not bad and self.limit is not None:
+            bad = bool(np.any(np.abs(self.xi) > self.limit))
+        if bad:
+            self.xi = np.zeros(self.dd.nk)
+            self.status |= STATUS_OVERFLOW
+            self.faults |= STATUS_OVERFLOW
+            self.i_last = 0.0
+        return bad
+
+    def applied(self, i_applied: float) -> None:
+        i_applied = float(i_applied)
+        if self.law is None or not math.isfinite(i_applied):
+            return
+        imax = self.dd.i_max
+        du = min(max(i_applied, -imax), imax) - self.i_last
+        if du != 0.0:
+            self.xi = self.xi + self.law * du
+            self.i_last = self.i_last + du
+            self._guard()
 
     def step(self, y) -> float:
         stroke, vel = float(y[0]), float(y[1])
@@ -496,6 +547,7 @@ class UpperReference:
         if self.status:
             self.faults |= self.status
             self.force = 0.0
+            self.i_last = 0.0
             return 0.0
         yv = np.array([stroke, vel])
         u = float(self.Cd @ self.xi + self.Dd @ yv)
@@ -504,9 +556,15 @@ class UpperReference:
         i = u / self.dd.phi
         imax = self.dd.i_max
         if i > imax or i < -imax:
-            i = imax if i > 0 else -imax
+            lim = imax if i > 0 else -imax
+            if self.law is not None:
+                self.xi = self.xi + self.law * (lim - i)
+            i = lim
             self.status = STATUS_SATURATED
             self.faults |= STATUS_SATURATED
+        if self._guard():
+            return 0.0
+        self.i_last = i
         return i
 
 
@@ -551,7 +609,9 @@ class CurrentLoopReference:
 class TwoLayerReference:
     """Python reference of the generated two-layer step: one call per current-loop sample
     (``ts = ts_lower``); the upper controller runs on samples 0, N, 2N, ... (N = ``dd.ratio``) and its
-    i_ref is held in between. ``step(y, i_meas) -> U``."""
+    i_ref is held in between. When the current loop reported supply saturation (status SATURATED)
+    during the last upper period, the upper step is first told the measured current
+    (``UpperReference.applied(i_meas)``). ``step(y, i_meas) -> U``."""
 
     def __init__(self, dd: DiscreteDesign):
         self.dd = dd
@@ -565,9 +625,16 @@ class TwoLayerReference:
         self.lower.reset()
         self.tick = 0
         self.i_ref = 0.0
+        self.supply_limited = False
 
     def step(self, y, i_meas: float) -> float:
         if self.tick == 0:
+            if self.supply_limited:  # the supply limited the last period: tell the upper layer
+                self.upper.applied(i_meas)
+            self.supply_limited = False
             self.i_ref = self.upper.step(y)
         self.tick = self.tick + 1 if self.tick + 1 < self.dd.ratio else 0
-        return self.lower.step(self.i_ref, i_meas)
+        u = self.lower.step(self.i_ref, i_meas)
+        if self.lower.status & STATUS_SATURATED:
+            self.supply_limited = True
+        return u

@@ -40,6 +40,7 @@ import numpy as np
 
 from . import __version__, misra
 from .designs import DEFAULT_SCHEMES, design_for
+from .antiwindup import state_limit
 from .errors import ConfigError
 from .templating import environment
 
@@ -172,6 +173,10 @@ def float_context(dd, precision: str, target: str) -> dict:
         state_exprs.append(combine(terms).replace("ZERO", zero))
     cl = dd.current_loop
     ver = dd.verification
+    aw = dd.anti_windup
+    law = (np.asarray(aw.L, float) * dd.phi) if aw is not None and aw.active else np.zeros(nk)
+    bits = real_bits(precision)
+    limits = (state_limit(aw.state_bound) if aw is not None and aw.state_bound is not None else None)
     guarantee = [f"Guarantee ({d.mode} mode): {d.guarantee}.", NOT_GUARANTEED[d.mode], SAMPLING_NOTE]
     import textwrap
     g_lines: list[str] = []
@@ -204,7 +209,12 @@ def float_context(dd, precision: str, target: str) -> dict:
         "velocity_range": dd.ranges.body_velocity, "current_range": dd.ranges.current,
         "k1": float(cl.Kd[0]), "k2": float(cl.Kd[1]), "ts_lower": float(cl.ts), "u_max": float(cl.u_max),
         "kaw": float(cl.kaw_d), "anti_windup": cl.anti_windup, "ratio": dd.ratio,
-        "uses_fma": use_fma, "bits": real_bits(precision),
+        "uses_fma": use_fma, "bits": bits,
+        "aw": {"active": bool(np.any(law)), "law": aw.law if aw is not None else "none",
+               "L": law.tolist(), "radius": f"{aw.radius:g}" if aw is not None else "",
+               "max_abs_pole": f"{aw.max_abs_pole_saturated:.6g}" if aw is not None else "",
+               "limits": None if limits is None else [lit(v) for v in limits],
+               "limit_bits": None if limits is None else [bits["of"](v) for v in limits]},
     }
 
 
@@ -263,20 +273,24 @@ def _mat(M) -> list:
     return [[_round(v) for v in row] for row in np.atleast_2d(np.asarray(M, float))]
 
 
-def controller_stability(Ad) -> dict:
+def controller_stability(Ad, anti_windup=None) -> dict:
     """Open-loop stability of the discrete upper controller (manifest ``controller_stability``).
 
-    The controller's state is driven by y alone (the i_ref limit clamps the output, not the
-    state), so a stable controller keeps a bounded state under any saturation; an unstable one
-    (possible: H-infinity output feedback does not ask for a stable controller) is stabilised
-    only through the loop, and while i_ref is saturated its state can grow without bound."""
+    Without anti-windup the controller's state is driven by y alone (the i_ref limit clamps the
+    output, not the state): a stable controller keeps a bounded state under any saturation, an
+    unstable one (possible: H-infinity output feedback does not ask for a stable controller) is
+    stabilised only through the loop, and while i_ref is saturated its state can grow without
+    bound. With the observer-form conditioning (``anti_windup``, docs/design-notes.md#upper-anti-windup)
+    the state is bounded in every regime (Ad - L Cd Schur): no warning then."""
     r = float(np.max(np.abs(np.linalg.eigvals(np.asarray(Ad, float))))) if np.size(Ad) else 0.0
     stable = r < 1.0
+    bounded = anti_windup is not None and anti_windup.state_bound is not None
     return {"max_abs_pole": _round(r, 6), "open_loop_stable": stable,
-            "warning": None if stable else (
-                f"the upper controller is open-loop unstable (max |z| of Ad {r:.6g} >= 1): while "
-                f"i_ref is saturated its state can grow without bound; keep i_ref out of saturation "
-                f"or choose a design with a stable controller (e.g. paper mode)")}
+            "state_bounded_under_saturation": bool(bounded),
+            "warning": None if bounded else (
+                f"the upper controller is open-loop unstable (max |z| of Ad {r:.6g} >= 1) and "
+                f"anti_windup.upper is none: while i_ref is saturated its state can grow without "
+                f"bound; use anti_windup.upper = \"observer\" or a design with a stable controller")}
 
 
 def warnings(manifest: dict) -> list[str]:
@@ -317,7 +331,8 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
         "controller_units": "SI: y = [stroke m, body velocity m/s] in, force N out",
         "discrete": {"Ad": _mat(dd.Ad), "Bd": _mat(dd.Bd), "Cd": _mat(dd.Cd), "Dd": _mat(dd.Dd)},
         "realization": dd.realization_name,
-        "controller_stability": controller_stability(dd.Ad),
+        "controller_stability": controller_stability(dd.Ad, dd.anti_windup),
+        "anti_windup": None if dd.anti_windup is None else dd.anti_windup.as_dict(),
         "conditioning": dd.conditioning,
         "discrete_verification": dd.verification.as_dict(),
         "current_loop": {"Kd": [_round(k) for k in cl.Kd], "kaw_d": _round(cl.kaw_d),
@@ -328,7 +343,7 @@ def manifest(dd, precision: str, target: str, files: dict[str, bytes], extra: di
                    "phi_N_per_A": dd.phi, "stroke_range_m": dd.ranges.stroke,
                    "body_velocity_range_m_s": dd.ranges.body_velocity,
                    "current_range_A": dd.ranges.current},
-        "status_bits": {"NONFINITE": 1, "RANGE": 2, "SATURATED": 4},
+        "status_bits": {"NONFINITE": 1, "RANGE": 2, "SATURATED": 4, "OVERFLOW": 8},
         "functions": function_signatures(files),
         "files": {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())},
     }

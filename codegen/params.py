@@ -157,6 +157,22 @@ class CurrentLoop:
 
 
 @dataclass(frozen=True)
+class AntiWindup:
+    """Anti-windup conditioning of the upper controller (docs/design-notes.md#upper-anti-windup):
+    observer form xi+ = Ad xi + Bd y + L (u_applied - u), u_applied the force actually applied
+    (i_ref limit, or the measured current while the supply limits the current loop)."""
+
+    upper: str = field(default="observer", metadata=_choice(
+        "observer", "none", doc="observer: state bounded under saturation (Ad - L Cd Schur), "
+                                "unsaturated steps unchanged; none: no conditioning"))
+    pole_radius: float = field(default=0.98, metadata=_num(
+        0.05, 0.9999, "-", doc="every pole of the saturated dynamics Ad - L Cd inside |z| < radius"))
+    weight: float = field(default=1.0, metadata=_num(
+        1e-6, 1e6, "-", lo_open=True, doc="measurement-noise weight of the gain's Riccati equation "
+                                          "(R = (weight umax)^2): larger gives a smaller L"))
+
+
+@dataclass(frozen=True)
 class Sampling:
     """Rates and discretization of the two loops."""
 
@@ -244,6 +260,7 @@ class Params:
     bump: Bump = field(default_factory=Bump)
     design: DesignSettings = field(default_factory=DesignSettings)
     current_loop: CurrentLoop = field(default_factory=CurrentLoop)
+    anti_windup: AntiWindup = field(default_factory=AntiWindup)
     sampling: Sampling = field(default_factory=Sampling)
     road: Road = field(default_factory=Road)
     sensors: Sensors = field(default_factory=Sensors)

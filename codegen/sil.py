@@ -80,6 +80,14 @@ void sil_upper_state(const {p}_upper_instance *s, double *xi)
         xi[i] = (double)s->xi[i];
     }}
 }}
+/* tests only: overwrite the state (e.g. a corrupted NaN state for the OVERFLOW guard) */
+void sil_upper_set_state({p}_upper_instance *s, const double *xi)
+{{
+    size_t i;
+    for (i = 0u; i < (size_t){P}_UPPER_NSTATES; ++i) {{
+        s->xi[i] = ({p}_real)xi[i];
+    }}
+}}
 
 /* in: n x 2 (stroke, body velocity); out: n i_ref; status: n */
 void sil_upper_run({p}_upper_instance *s, const double *in, double *out, unsigned int *status, size_t n)
@@ -314,6 +322,11 @@ class SilLibrary:
             f.argtypes, f.restype = [vp], ctypes.c_uint
         lib.sil_current_sigma.argtypes, lib.sil_current_sigma.restype = [vp], ctypes.c_double
         lib.sil_upper_state.argtypes, lib.sil_upper_state.restype = [vp, _dp], None
+        lib.sil_upper_set_state.argtypes, lib.sil_upper_set_state.restype = [vp, _dp], None
+        f = getattr(lib, f"{prefix}_upper_applied")
+        f.argtypes, f.restype = [vp, R], None
+        self.u_max = None   # set by load(): the supply limit as the C clamps to it (V)
+        self.anti_windup = None  # set by load(): the emitted UpperAntiWindup
 
     def upper(self) -> "SilUpper":
         return SilUpper(self)
@@ -370,6 +383,31 @@ class SilUpper(_Block):
     def step(self, y) -> float:
         return float(self._step(self._p, float(y[0]), float(y[1])))
 
+    def applied(self, i_applied: float) -> None:
+        """``<prefix>_upper_applied``: the current actually applied in the last period (A)."""
+        getattr(self.L.lib, f"{self.L.prefix}_upper_applied")(self._p, float(i_applied))
+
+    @property
+    def c_applied(self) -> int:
+        """Address of ``<prefix>_upper_applied`` (the simulator's C engine calls it after a
+        supply-saturated upper period, as ``<prefix>_ctrl_step`` does)."""
+        return ctypes.cast(getattr(self.L.lib, f"{self.L.prefix}_upper_applied"), ctypes.c_void_p).value
+
+    @property
+    def c_state(self) -> tuple[int, int]:
+        """(address of the shim's ``sil_upper_state``, number of states): lets the simulator's C
+        engine record max |xi| of the generated controller."""
+        return ctypes.cast(self.L.lib.sil_upper_state, ctypes.c_void_p).value, self.L.nk
+
+    @property
+    def anti_windup(self):
+        """The emitted design's conditioning (guaranteed state bound), if known."""
+        return self.L.anti_windup
+
+    def set_state(self, xi) -> None:
+        buf = np.ascontiguousarray(xi, float).reshape(self.L.nk)
+        self.L.lib.sil_upper_set_state(self._p, _ptr(buf, _dp))
+
     @property
     def status(self) -> int:
         return int(self.L.lib.sil_upper_status(self._p))
@@ -393,6 +431,9 @@ class SilLower(_Block):
     def __init__(self, L: SilLibrary):
         super().__init__(L)
         self.ts = L.ts_lower
+        # the supply limit as the C clamps to it: the simulator's C engine reads |U| >= u_max as
+        # "the current loop was supply-limited" (for the upper layer's anti-windup)
+        self.u_max = L.u_max if L.u_max is not None else float("inf")
 
     def step(self, i_ref: float, i_meas: float) -> float:
         return float(self._step(self._p, float(i_ref), float(i_meas)))
@@ -431,7 +472,11 @@ def load(emission, compiler: str = "gcc", *, opt: str = "-O2") -> SilLibrary:
         raise SilError(f"SIL ctypes wrappers handle float/double, not {emission.precision}")
     path = compile_library(emission.files, compiler, opt=opt)
     dd = emission.discrete
-    return SilLibrary(path, emission.prefix, emission.precision, dd.ts_upper, dd.ts_lower, dd.nk)
+    lib = SilLibrary(path, emission.prefix, emission.precision, dd.ts_upper, dd.ts_lower, dd.nk)
+    u_max = float(dd.current_loop.u_max)
+    lib.u_max = float(np.float32(u_max)) if emission.precision == "float" else u_max
+    lib.anti_windup = dd.anti_windup
+    return lib
 
 
 def current_loop_float_bound(cl, i_ref, i_meas, sigma, unit_roundoff: float = 2.0 ** -24) -> np.ndarray:

@@ -10,11 +10,18 @@ upper : attribute ``ts`` (s), ``reset()``, ``step(y) -> i_ref``; ``y`` is an nda
     +/- ``params.i_max`` (force limit umax / phi). ``None`` means i_ref = 0 (passive references).
     :class:`ContinuousUpper` (``ts = None``) is the continuous controller itself, integrated exactly
     with the plant; its output is read at every lower sample.
+    Optional: ``applied(i_meas)`` (anti-windup, docs/design-notes.md#upper-anti-windup): called at an
+    upper instant, before ``step``, when the lower block reported supply saturation since the last
+    one; ``xi`` (the state, for ``max_abs_controller_state``).
 lower : attribute ``ts`` (s), ``reset()``, ``step(i_ref, i_meas) -> U`` (V, within +/- supply).
+    Optional ``status`` (bit 4: the supply limited U in the last step).
 c_step (optional, either block) : ``(function address, instance address, "float" | "double")`` of
     the C function ``real f(void *instance, real a, real b)`` that ``step`` calls (``a, b`` =
     stroke, body velocity for the upper block; i_ref, i_meas for the lower). The SIL wrappers of
     the generated C (:mod:`codegen.sil`) expose it; the C engine then calls the function itself.
+    A foreign upper block may add ``c_applied`` (address of ``void f(void *instance, real i)``,
+    called like ``applied``) and ``c_state`` ((address of ``void f(const void *, double *xi)``, nk));
+    a foreign lower block ``u_max`` (V): the C engine reads ``|U| >= u_max`` as supply saturation.
 
 Timing (deterministic, identical for every controller object): ``simulate`` calls ``reset()`` on
 both, then at every lower instant t_k = k ts_lower, k = 0, 1, ...: if k is a multiple of
@@ -91,15 +98,25 @@ metrics = E.metrics
 # ---- reference controllers --------------------------------------------------------------------
 
 class DiscreteUpper:
-    """Sampled upper controller: u = Cd xi + Dd y, xi <- Ad xi + Bd y; i_ref = clip(u / phi, +-i_max).
+    """Sampled upper controller with the observer-form anti-windup of the generated C
+    (docs/design-notes.md#upper-anti-windup): u = Cd xi + Dd y, xi <- Ad xi + Bd y,
+    i = u / phi; when |i| > i_max: i_ref = +/- i_max and xi <- xi + phi L (i_ref - i) (only then:
+    an unsaturated step is the plain update). A state that is non-finite or beyond twice its
+    guaranteed bound is reset to zero and 0 A returned (``status`` OVERFLOW), as in the C.
+    ``applied(i_applied)``: the current actually applied during the last upper period (supply
+    saturation), xi <- xi + phi L (clamp(i_applied) - last i_ref).
 
     Parameters
     ----------
     dss : :class:`~codegen.discretize.DiscreteStateSpace` (y [m, m/s] in, force N out, ``dss.ts``).
-    params : gives phi (N/A) and i_max (A).
+    params : gives phi (N/A), i_max (A) and ``params.anti_windup``.
+    anti_windup : a :class:`~codegen.antiwindup.UpperAntiWindup` of these matrices; default:
+        computed from ``params`` (:func:`codegen.discretize.upper_anti_windup`).
     """
 
-    def __init__(self, dss: DiscreteStateSpace, params: Params):
+    def __init__(self, dss: DiscreteStateSpace, params: Params, anti_windup=None):
+        from .antiwindup import state_limit
+        from .discretize import upper_anti_windup
         self.dss = dss
         self.ts = float(dss.ts)
         self.Ad = np.ascontiguousarray(dss.Ad, float)
@@ -108,15 +125,55 @@ class DiscreteUpper:
         self.Dd = np.ascontiguousarray(np.asarray(dss.Dd, float).reshape(-1))
         self.phi = params.motor.phi
         self.i_max = params.i_max
-        self.xi = np.zeros(self.Ad.shape[0])
+        aw = anti_windup if anti_windup is not None else upper_anti_windup(
+            params, self.Ad, self.Bd, self.Cd[None, :], self.Dd[None, :])
+        self.anti_windup = aw
+        nk = self.Ad.shape[0]
+        self.law = np.ascontiguousarray(np.asarray(aw.L, float) * self.phi if aw.active else np.zeros(nk))
+        self.xi_limit = np.ascontiguousarray(state_limit(aw.state_bound) if aw.state_bound is not None
+                                             else np.full(nk, np.inf))
+        self.reset()
 
     def reset(self) -> None:
         self.xi = np.zeros(self.Ad.shape[0])
+        self.i_last = 0.0
+        self.status = 0
+        self.faults = 0
+
+    def _guard(self) -> bool:
+        if not np.all(np.abs(self.xi) <= self.xi_limit):    # NaN compares false: caught too
+            self.xi = np.zeros(self.Ad.shape[0])
+            self.i_last = 0.0
+            self.status |= 8
+            self.faults |= 8
+            return True
+        return False
+
+    def applied(self, i_applied: float) -> None:
+        """The current (A) actually applied during the last upper period (supply saturation)."""
+        i_applied = float(i_applied)
+        if not math.isfinite(i_applied) or not np.any(self.law):
+            return
+        du = min(max(i_applied, -self.i_max), self.i_max) - self.i_last
+        if du != 0.0:
+            self.xi = self.xi + self.law * du
+            self.i_last += du
+            self._guard()
 
     def step(self, y: np.ndarray) -> float:
         u = float(self.Cd @ self.xi + self.Dd @ y)
         self.xi = self.Ad @ self.xi + self.Bd @ y
-        return min(max(u / self.phi, -self.i_max), self.i_max)
+        i = u / self.phi
+        self.status = 0
+        if i > self.i_max or i < -self.i_max:
+            lim = self.i_max if i > 0 else -self.i_max
+            self.xi = self.xi + self.law * (lim - i)
+            i = lim
+            self.status = 4
+        if self._guard():
+            return 0.0
+        self.i_last = i
+        return i
 
 
 class ContinuousUpper:
@@ -148,12 +205,16 @@ class DiscreteLower:
         self.ts = float(design.ts)
         self.u_max = design.u_max
         self.state = CurrentLoopState()
+        self.status = 0
 
     def reset(self) -> None:
         self.state = CurrentLoopState()
+        self.status = 0
 
     def step(self, i_ref: float, i_meas: float) -> float:
-        return current_loop_step(self.design, self.state, i_ref, i_meas)[0]
+        u, sat = current_loop_step(self.design, self.state, i_ref, i_meas)
+        self.status = 4 if sat else 0      # SATURATED: the supply limited U
+        return u
 
 
 class ShortCircuit:
@@ -240,6 +301,10 @@ class SimResult:
     engine: str
     tracks_reference: bool = True
     step_energy: dict = field(default_factory=dict)
+    # max |xi| over the run of a discrete upper controller whose state is visible (reference
+    # classes, SIL blocks), in its own coordinates; its guaranteed bound (anti-windup), if known
+    max_abs_controller_state: float | None = None
+    controller_state_bound: float | None = None
 
     @property
     def h(self) -> float:
@@ -340,7 +405,8 @@ def _load_kernel():
     I, L, F, V = ctypes.c_int, ctypes.c_long, ctypes.c_double, ctypes.c_void_p
     lib.sim_run.restype = I
     lib.sim_run.argtypes = [I, I, I, L, I, D, D, D, D, I, I, D, D, D, D, D, D, F, F,
-                            I, F, F, F, F, F, I, D, D, D, D, D, D, V, V, I, V, V, I]
+                            I, F, F, F, F, F, I, D, D, D, D, D, D, V, V, I, V, V, I,
+                            D, D, D, D, F, V, V, I, D]
     _kernel = lib
     return lib
 
@@ -376,9 +442,14 @@ def _plant_matrices(params: Params, upper, open_circuit: bool, h: float):
 
 
 def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_circuit, phi,
-                 s, hold, out_x, out_u, out_iref, out_imeas):
-    """Generic loop for any controller objects (same instants and operations as the C kernel)."""
+                 s, hold, out_x, out_u, out_iref, out_imeas, limited, xmax):
+    """Generic loop for any controller objects (same instants and operations as the C kernel).
+
+    ``limited[0]``: the lower block reported supply saturation (``status`` bit 4) since the last
+    upper instant; the next upper instant then first calls ``upper.applied(i_meas)`` (when the
+    upper block has it), as the generated ``<prefix>_ctrl_step`` does."""
     is_cont = isinstance(upper, ContinuousUpper)
+    applied = getattr(upper, "applied", None)
     for k in range(n_lower):
         y = np.array([s[0], s[1]])
         i_meas = float(s[4])
@@ -387,7 +458,15 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
         elif is_cont:
             hold[0] = upper.output(s[5:], y)
         elif (k0 + k) % ratio == 0:
+            if limited[0] and applied is not None:
+                applied(i_meas)
+            limited[0] = 0.0
             hold[0] = float(upper.step(y))
+            xi = getattr(upper, "xi", None)
+            if xi is not None and np.size(xi):
+                m = float(np.max(np.abs(xi)))
+                if not m <= xmax[0]:
+                    xmax[0] = m
         i_ref = hold[0]
         if open_circuit:
             U = phi * (s[1] - s[3])
@@ -395,6 +474,8 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
         else:
             U = float(lower.step(i_ref, i_meas))
             u_in = U
+            if int(getattr(lower, "status", 0)) & 4:
+                limited[0] = 1.0
         out_u[k], out_iref[k], out_imeas[k] = U, i_ref, i_meas
         base = k * m_sub
         for m in range(m_sub):
@@ -414,9 +495,25 @@ def _c_step(block):
     return int(fn), int(inst or 0), int(real == "float")
 
 
+def _c_applied(block) -> int | None:
+    """Address of a foreign upper block's ``void applied(void *instance, real i_applied)``
+    (``c_applied``: the generated ``<prefix>_upper_applied``), or None."""
+    fn = getattr(block, "c_applied", None)
+    return int(fn) if fn else None
+
+
+def _c_state(block) -> tuple[int | None, int]:
+    """(address of ``void state(const void *instance, double *xi)``, number of states) of a foreign
+    upper block (``c_state``, the SIL shim's ``sil_upper_state``), or (None, 0)."""
+    spec = getattr(block, "c_state", None)
+    return (int(spec[0]), int(spec[1])) if spec else (None, 0)
+
+
 def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_circuit, phi, i_max,
-            s, hold, out_x, out_u, out_iref, out_imeas, xk, sigma, ufast=None, lfast=None):
+            s, hold, out_x, out_u, out_iref, out_imeas, xk, sigma, ufast=None, lfast=None,
+            aw=None):
     dummy = np.zeros(4)
+    law, xlim, ilast, limited, xmax = aw
     if ufast is not None:
         ukind, nk, Ak, Bk, Ck, Dk = 3, 0, dummy, dummy, dummy, dummy
     elif upper is None:
@@ -436,10 +533,13 @@ def _c_loop(lib, n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
         lkind, k1, k2, ts, kaw, umax = 2, float(d.Kd[0]), float(d.Kd[1]), d.ts, d.kaw_d, d.u_max
     else:
         lkind, k1, k2, ts, kaw, umax, aw = (0 if open_circuit else 1), 0.0, 0.0, 0.0, 0.0, 0.0, 0
+    lumax = float(getattr(lower, "u_max", math.inf)) if lfast is not None else math.inf
     rc = lib.sim_run(n_lower, m_sub, ratio, k0, s.size, Phi, Gu, Gw, w, ukind, nk, Ak, Bk, Ck, Dk,
                      xk, hold, phi, i_max, lkind, k1, k2, ts, kaw, umax, aw, sigma, s,
                      out_x, out_u, out_iref, out_imeas, *(ufast or (None, None, 0)),
-                     *(lfast or (None, None, 0)))
+                     *(lfast or (None, None, 0)), law, xlim, ilast, limited, lumax,
+                     _c_applied(upper) if ufast is not None else None,
+                     *(_c_state(upper) if ufast is not None else (None, 0)), xmax)
     if rc != 0:
         raise ValueError("simulation kernel: state dimension above 64")
     return s
@@ -527,6 +627,12 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
     out_iref = np.empty(n_lower)
     out_imeas = np.empty(n_lower)
     xk = np.ascontiguousarray(upper.xi.copy()) if isinstance(upper, DiscreteUpper) else np.zeros(1)
+    limited = np.zeros(1)     # supply saturation since the last upper instant (both engines)
+    xmax = np.zeros(1)        # max |xi| of a discrete upper controller over the run
+    if isinstance(upper, DiscreteUpper):
+        aw_arrays = (upper.law, upper.xi_limit, np.array([upper.i_last]), limited, xmax)
+    else:
+        aw_arrays = (np.zeros(1), np.full(1, np.inf), np.zeros(1), limited, xmax)
     sigma = np.array([lower.state.sigma]) if isinstance(lower, DiscreteLower) else np.zeros(1)
     chunk = max(1, min(n_lower, 20000 if lib is not None else 2000))
     k0 = 0
@@ -538,16 +644,18 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
         wc = np.ascontiguousarray(w[sl])
         if lib is not None:
             s = _c_loop(lib, nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
-                        params.i_max, s, hold, ox, ou, oi, om, xk, sigma, ufast, lfast)
+                        upper.i_max if isinstance(upper, DiscreteUpper) else params.i_max,
+                        s, hold, ox, ou, oi, om, xk, sigma, ufast, lfast, aw_arrays)
         else:
             s = _python_loop(nk_, m_sub, ratio, k0, Phi, Gu, Gw, wc, upper, lower, open_circuit, phi,
-                             s, hold, ox, ou, oi, om)
+                             s, hold, ox, ou, oi, om, limited, xmax)
         k0 += nk_
         if progress is not None:
             progress(k0 / n_lower)
     if lib is not None:  # leave the reference objects in the state the Python loop would
         if isinstance(upper, DiscreteUpper):
             upper.xi = xk.copy()
+            upper.i_last = float(aw_arrays[2][0])
         if isinstance(lower, DiscreteLower):
             lower.state.sigma = float(sigma[0])
 
@@ -564,7 +672,27 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
                      road_velocity=np.append(w, w[-1]), lower_i_ref=out_iref, lower_i_meas=out_imeas,
                      lower_u=out_u, ts_lower=ts_l, ts_upper=ts_u, substeps=m_sub,
                      open_circuit=open_circuit, engine=used, step_energy=step_energy,
-                     tracks_reference=upper is not None)
+                     tracks_reference=upper is not None,
+                     max_abs_controller_state=_state_max(upper, ufast, float(xmax[0])),
+                     controller_state_bound=_state_bound(upper))
+
+
+def _state_max(upper, ufast, xmax: float) -> float | None:
+    """max |xi| of the run where the loop could see the state (None: no discrete state seen)."""
+    if upper is None or isinstance(upper, ContinuousUpper):
+        return None
+    if ufast is not None and _c_state(upper)[0] is None:
+        return None
+    if ufast is None and not isinstance(upper, DiscreteUpper) and getattr(upper, "xi", None) is None:
+        return None
+    return xmax
+
+
+def _state_bound(upper) -> float | None:
+    aw = getattr(upper, "anti_windup", None)
+    if aw is None or getattr(aw, "state_bound", None) is None:
+        return None
+    return float(np.max(aw.state_bound))
 
 
 def _label(upper, lower) -> str:

@@ -37,6 +37,11 @@ class _Wrapped:
     def step(self, *a):
         return self.inner.step(*a)
 
+    def __getattr__(self, name):
+        # the optional parts of the protocol (upper.applied, lower.status, upper.xi: the
+        # anti-windup's supply-saturation report) come from the wrapped object
+        return getattr(self.inner, name)
+
 
 @pytest.mark.parametrize("scheme, upper", [("S1", "discrete"), ("S3", "continuous"), ("passive", "discrete"),
                                            ("passive-short", "discrete")])

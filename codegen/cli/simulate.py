@@ -203,7 +203,11 @@ def run(args: argparse.Namespace) -> int:
     check_finite(res)
     with run.phase("metrics"):
         m = metrics(res, prm)
-    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m}
+    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m,
+         # the upper controller's state (anti-windup: docs/design-notes.md#upper-anti-windup);
+         # None where no discrete controller state exists (passive, --upper continuous)
+         "max_abs_controller_state": res.max_abs_controller_state,
+         "controller_state_bound": res.controller_state_bound}
     if args.csv:
         with run.phase("csv"):
             write_csv(args.csv, res, args.csv_every)

@@ -14,10 +14,31 @@ static double clip(double v, double lo, double hi) { return v < lo ? lo : (v > h
 typedef void (*any_fn)(void);
 typedef double (*step_d)(void *, double, double);
 typedef float (*step_f)(void *, float, float);
+typedef void (*applied_d)(void *, double);
+typedef void (*applied_f)(void *, float);
+typedef void (*state_fn)(const void *, double *);
 static double call_step(any_fn fn, void *inst, int is_float, double a, double b)
 {
     if (is_float) return (double)((step_f)fn)(inst, (float)a, (float)b);
     return ((step_d)fn)(inst, a, b);
+}
+static void call_applied(any_fn fn, void *inst, int is_float, double a)
+{
+    if (is_float) ((applied_f)fn)(inst, (float)a);
+    else ((applied_d)fn)(inst, a);
+}
+
+/* Anti-windup of the reference upper controller (codegen.simulate.DiscreteUpper): a state that is
+ * not within its limit (NaN included) resets the state to zero; returns 1 then. */
+static int guard(int nk, double *xk, const double *xlim, double *ilast)
+{
+    int bad = 0;
+    for (int j = 0; j < nk; ++j) if (!(fabs(xk[j]) <= xlim[j])) bad = 1;
+    if (bad) {
+        for (int j = 0; j < nk; ++j) xk[j] = 0.0;
+        *ilast = 0.0;
+    }
+    return bad;
 }
 
 int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
@@ -26,16 +47,37 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
             double *xk, double *iref_hold, double phi, double i_max,
             int lower, double k1, double k2, double ts, double kaw, double umax, int aw,
             double *sigma, double *s, double *out_x, double *out_u, double *out_iref, double *out_imeas,
-            any_fn ufn, void *uinst, int ufloat, any_fn lfn, void *linst, int lfloat)
+            any_fn ufn, void *uinst, int ufloat, any_fn lfn, void *linst, int lfloat,
+            const double *law, const double *xlim, double *ilast, double *limited, double lumax,
+            any_fn afn, any_fn sfn, int nks, double *xmax)
 {
-    double snew[64], xnew[64];
+    double snew[64], xnew[64], xs[64];
+    if (nks > 64) return -1;
     if (np_ > 64 || nk > 64) return -1;
     for (int k = 0; k < n_lower; ++k) {
         double y0 = s[0], y1 = s[1], i_meas = s[4], U;
         if (upper == 3) {
-            if ((k0 + k) % ratio == 0) *iref_hold = call_step(ufn, uinst, ufloat, y0, y1);
+            if ((k0 + k) % ratio == 0) {
+                /* supply saturation in the last upper period: report the measured current */
+                if (*limited != 0.0 && afn != 0) call_applied(afn, uinst, ufloat, i_meas);
+                *limited = 0.0;
+                *iref_hold = call_step(ufn, uinst, ufloat, y0, y1);
+                if (sfn != 0) {         /* the block's state, for max |xi| */
+                    ((state_fn)sfn)(uinst, xs);
+                    for (int j = 0; j < nks; ++j) if (!(fabs(xs[j]) <= *xmax)) *xmax = fabs(xs[j]);
+                }
+            }
         } else if (upper == 1) {
             if ((k0 + k) % ratio == 0) {
+                if (*limited != 0.0 && isfinite(i_meas)) {
+                    double du = clip(i_meas, -i_max, i_max) - *ilast;
+                    if (du != 0.0) {
+                        for (int j = 0; j < nk; ++j) xk[j] = xk[j] + law[j] * du;
+                        *ilast += du;
+                        (void)guard(nk, xk, xlim, ilast);
+                    }
+                }
+                *limited = 0.0;
                 double u = 0.0;
                 for (int j = 0; j < nk; ++j) u += Ck[j] * xk[j];
                 u += Dk[0] * y0 + Dk[1] * y1;
@@ -45,7 +87,16 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
                     xnew[i] = a + (Bk[2 * i] * y0 + Bk[2 * i + 1] * y1);
                 }
                 for (int i = 0; i < nk; ++i) xk[i] = xnew[i];
-                *iref_hold = clip(u / phi, -i_max, i_max);
+                double i_u = u / phi;
+                if (i_u > i_max || i_u < -i_max) {
+                    double lim = i_u > 0 ? i_max : -i_max;
+                    for (int j = 0; j < nk; ++j) xk[j] = xk[j] + law[j] * (lim - i_u);
+                    i_u = lim;
+                }
+                for (int j = 0; j < nk; ++j) if (!(fabs(xk[j]) <= *xmax)) *xmax = fabs(xk[j]);
+                if (guard(nk, xk, xlim, ilast)) i_u = 0.0;
+                *ilast = i_u;
+                *iref_hold = i_u;
             }
         } else if (upper == 2) {
             double u = 0.0;
@@ -58,10 +109,12 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
         double i_ref = *iref_hold;
         if (lower == 3) {
             U = call_step(lfn, linst, lfloat, i_ref, i_meas);
+            if (fabs(U) >= lumax) *limited = 1.0;   /* the generated step clamps to exactly U_MAX */
         } else if (lower == 2) {
             double u_unsat = -k1 * i_meas - k2 * (*sigma);
             U = clip(u_unsat, -umax, umax);
             int sat = U != u_unsat;
+            if (sat) *limited = 1.0;
             double e = i_meas - i_ref;
             if (aw == 1) {
                 *sigma += ts * (e + kaw * (u_unsat - U));
