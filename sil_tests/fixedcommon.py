@@ -97,6 +97,8 @@ class FixedLib:
         L.sil_upper_step.argtypes = [ctypes.c_void_p, ct, ct, ctypes.POINTER(ctypes.c_uint)]
         L.sil_current_step.restype = ct
         L.sil_current_step.argtypes = [ctypes.c_void_p, ct, ct, ctypes.POINTER(ctypes.c_uint)]
+        L.sil_upper_applied.restype = None
+        L.sil_upper_applied.argtypes = [ctypes.c_void_p, ct]
 
     def batch_upper(self, stroke, body_velocity):
         n = len(stroke)
@@ -150,6 +152,16 @@ class CUpper:
         i = self.lib.lib.sil_upper_step(self.buf, q[0], q[1], ctypes.byref(self.st))
         return i * 2.0 ** -p.signals["i_ref"].frac
 
+    def applied(self, i_applied):
+        """The anti-windup report (``<prefix>_upper_applied``), quantized like the model's."""
+        if np.isfinite(i_applied):
+            q = fp.quantize(float(i_applied), self.plan.signals["i_meas"].frac, self.plan.word)
+            self.lib.lib.sil_upper_applied(self.buf, self.lib.ct(q))
+
+    @property
+    def status(self):
+        return int(self.st.value)
+
 
 class CCurrent:
     def __init__(self, lib: FixedLib, plan_):
@@ -166,6 +178,10 @@ class CCurrent:
         a = fp.quantize(float(i_ref), p.signals["i_ref"].frac, p.word)
         b = fp.quantize(float(i_meas), p.signals["i_meas"].frac, p.word)
         return self.lib.lib.sil_current_step(self.buf, a, b, ctypes.byref(self.st)) * 2.0 ** -p.signals["u"].frac
+
+    @property
+    def status(self):
+        return int(self.st.value)
 
 
 def _sil_sources(precision: str, tighten: str, scheme: str = "S1") -> tuple[dict, list[str]]:

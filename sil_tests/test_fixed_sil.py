@@ -206,7 +206,23 @@ def test_all_schemes_and_the_two_layer_block(scheme, precision):
     m = fp.FixedTwoLayer(p)
     want = np.array([m.step_int(int(a), int(b), int(i)) for a, b, i in zip(S, V, I)])
     assert np.array_equal(c, want)
-    # the ctrl block is exactly upper + current on the same schedule
-    up, st = lib.batch_upper(np.asarray(ins["stroke"]), np.asarray(ins["body_velocity"]))
-    u2, _ = lib.batch_current(np.repeat(up, r), I)
-    assert np.array_equal(c, u2)
+    # the ctrl block is exactly upper + current on the same schedule, with the anti-windup report
+    # of a supply-limited period (<prefix>_upper_applied) before the next upper step
+    import ctypes
+    L = lib.lib
+    ub, cb = ctypes.create_string_buffer(L.sil_upper_size()), ctypes.create_string_buffer(L.sil_current_size())
+    L.sil_upper_init(ub)
+    L.sil_current_init(cb)
+    st = ctypes.c_uint(0)
+    u2, limited, reports, i_ref = [], False, 0, 0
+    for k in range(len(I)):
+        if k % r == 0:
+            if limited:
+                L.sil_upper_applied(ub, lib.ct(int(I[k])))
+                reports += 1
+            limited = False
+            i_ref = L.sil_upper_step(ub, int(S[k]), int(V[k]), ctypes.byref(st))
+        u2.append(L.sil_current_step(cb, i_ref, int(I[k]), ctypes.byref(st)))
+        limited = limited or bool(st.value & 4)
+    assert np.array_equal(c, np.array(u2))
+    assert reports > 0  # the sequence's extreme section limits the supply: the report is exercised

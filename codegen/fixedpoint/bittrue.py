@@ -69,6 +69,9 @@ class FixedUpper:
                           32 if r.wide else plan.word)
         self._out = comp(plan.upper_output_row)
         self._rows = tuple(comp(r) for r in plan.upper_state_rows)
+        self._aw = tuple((i, r.terms[0][0], r.shift, 2 * plan.acc if (r.wide and plan.word == 16) else plan.acc,
+                          32 if r.wide else plan.word) for i, r in plan.aw_rows)
+        self._fm = plan.signals["i_meas"].frac
         self._fy = (plan.signals["stroke"].frac, plan.signals["body_velocity"].frac)
         self._fi = plan.signals["i_ref"].frac
         self.reset()
@@ -78,6 +81,41 @@ class FixedUpper:
         self.er = [0] * self.plan.nk      # error-feedback residues (0 where a row has none)
         self.status = 0
         self.faults = 0
+        self.i_last = 0                   # the last i_ref (i_ref format): the anti-windup's reference
+
+    def _correct(self, du: int) -> int:
+        """Add the anti-windup rows round_shift(c_i du) to the states (saturated: OVERFLOW)."""
+        status = 0
+        x = list(self.x)
+        for i, c, shift, bits, word in self._aw:
+            v = _fits(_rsr(_fits(c * du, bits, "anti-windup product"), shift), bits, "anti-windup rounding")
+            v = _fits(v + x[i], bits, "anti-windup sum")
+            lo, hi = -(1 << (word - 1)), (1 << (word - 1)) - 1
+            if v > hi or v < lo:
+                v = _clamp(v, lo, hi)
+                status |= STATUS_OVERFLOW
+            x[i] = v
+        self.x = x
+        return status
+
+    def applied_int(self, i_meas: int) -> None:
+        """``<prefix>_upper_applied``: the measured current (i_meas format) applied in the last period."""
+        p = self.plan
+        if not self._aw or not -p.i_meas_lim_q <= i_meas <= p.i_meas_lim_q:
+            return
+        im = _clamp(i_meas, -p.aw_i_max_meas_q, p.aw_i_max_meas_q)
+        d = _fits(im * p.e_meas_mul - self.i_last * p.e_ref_mul, p.acc, "applied difference")
+        du = _clamp(_rsr(d, p.aw_applied_shift), p.wmin, p.wmax)
+        if du != 0:
+            st = self._correct(du)
+            self.i_last = _clamp(_rsr(im * p.e_meas_mul, p.aw_iref_shift), -p.i_max_q, p.i_max_q)
+            self.status |= st
+            self.faults |= st
+
+    def applied(self, i_applied: float) -> None:
+        """SI protocol of :meth:`applied_int` (A; non-finite: ignored)."""
+        if math.isfinite(i_applied):
+            self.applied_int(quantize(float(i_applied), self._fm, self.plan.word))
 
     @staticmethod
     def _sum(terms, v, bits: int) -> int:
@@ -107,10 +145,12 @@ class FixedUpper:
                 and -p.body_velocity_lim_q <= body_velocity <= p.body_velocity_lim_q):
             self.status = STATUS_RANGE
             self.faults |= self.status
+            self.i_last = 0
             return 0
         status = 0
         v = self.x + [stroke, body_velocity]
         _, a = self._acc(self._out, v)
+        a_unlimited = a
         if a > p.i_max_q or a < -p.i_max_q:
             a = _clamp(a, -p.i_max_q, p.i_max_q)
             status |= STATUS_SATURATED
@@ -130,6 +170,11 @@ class FixedUpper:
             en.append(e)
         self.x = xn
         self.er = en
+        if self._aw and (status & STATUS_SATURATED):
+            du = _clamp(_rsr(a - a_unlimited, p.aw_du_shift), p.wmin, p.wmax)
+            if du != 0:
+                status |= self._correct(du)
+        self.i_last = a
         self.status = status
         self.faults |= status
         return a
@@ -218,12 +263,19 @@ class FixedTwoLayer:
         self.current.reset()
         self.i_ref = 0
         self.tick = 0
+        self.supply_limited = False
 
     def step_int(self, stroke: int, body_velocity: int, i_meas: int) -> int:
         if self.tick == 0:
+            if self.supply_limited:      # the supply limited the last period (anti-windup)
+                self.upper.applied_int(i_meas)
+            self.supply_limited = False
             self.i_ref = self.upper.step_int(stroke, body_velocity)
         self.tick = self.tick + 1 if self.tick + 1 < self.ratio else 0
-        return self.current.step_int(self.i_ref, i_meas)
+        u = self.current.step_int(self.i_ref, i_meas)
+        if self.current.status & STATUS_SATURATED:
+            self.supply_limited = True
+        return u
 
 
 

@@ -243,6 +243,16 @@ class FixedPlan:
     block_levels: tuple = ()  # arithmetic of each block: one of ARITH_LEVELS
     checks: dict = field(default_factory=dict)
     notes: tuple = ()
+    # anti-windup (docs/design-notes.md#upper-anti-windup): ((state index, Row of phi L_i * du), ...)
+    # run only when du != 0; du = sat_word(round_shift(limited - unlimited i_ref accumulator,
+    # aw_du_shift)) in format "du_aw"; upper_applied: du = sat_word(round_shift(clamp(i_meas,
+    # +/- aw_i_max_meas_q) * e_meas_mul - i_last * e_ref_mul, aw_applied_shift)), and the new i_last
+    # round_shift(clamp(i_meas) * e_meas_mul, aw_iref_shift)
+    aw_rows: tuple = ()
+    aw_du_shift: int = 0
+    aw_applied_shift: int = 0
+    aw_iref_shift: int = 0
+    aw_i_max_meas_q: int = 0
 
     @property
     def slots(self) -> dict:
@@ -305,6 +315,7 @@ class FixedPlan:
                              "u_max": self.u_max_q, "sigma_max": self.sigma_max_q},
                 "blocks": [{"states": [f"x{i}" for i in b], "arithmetic": L}
                            for b, L in zip(self.blocks, self.block_levels)],
+                "anti_windup_rows": [dict(row(r), state=f"x{i}") for i, r in self.aw_rows],
                 "checks": _stable(self.checks), "notes": list(self.notes)}
 
 
@@ -652,6 +663,48 @@ def _choose_levels(A, B, C, D, S: dict, ranges: Ranges, word: int, acc: int, blo
     return tuple(L for L, _ in min(combos, key=lambda cb: sum(c for _, c in cb)))
 
 
+def _anti_windup_rows(dd, S: dict, state_rows, out_row, word: int, acc: int, i_max: float,
+                      f_ea: int, e_meas_mul: int, precision: str) -> dict:
+    """The fixed-point anti-windup correction (FixedPlan ``aw_*`` fields; adds signal "du_aw").
+
+    du (A, format du_aw) is the difference of two i_ref-format integers (limited - unlimited
+    accumulator, or clamped measured current - last i_ref), rounded to its own format: its range
+    is the largest unlimited |i| the state and input formats allow (sum |C_j| full scale_j +
+    sum |D_j| full scale_j) + i_max, at least 2 i_max. Each state i with L_i != 0 gets one row
+    phi L_i du rounded to its format (:func:`_row`: the accumulator bound is proved as for the
+    linear rows) and added to the new state with saturation (status OVERFLOW). The linear rows
+    are not touched: an unsaturated step is bit for bit the one without anti-windup.
+    """
+    aw = getattr(dd, "anti_windup", None)
+    if aw is None or not aw.active:
+        return {}
+    nk = len(state_rows)
+    phi = float(dd.design.params.motor.phi)
+    _, _, C, D = _upper_matrices(dd)
+    fs = lambda name: 2.0 ** (S[name].bits - 1 - S[name].frac)  # noqa: E731
+    i_bound = (sum(abs(C[0, j]) * fs(f"x{j}") for j in range(nk))
+               + sum(abs(D[0, j]) * fs(n) for j, n in enumerate(UPPER_INPUTS)))
+    du_bound = max(i_bound + i_max, 2.0 * i_max)
+    f_ref = S["i_ref"].frac
+    S["du_aw"] = _sig("du_aw", "A", word, du_bound, "anti-windup: limited - unlimited i_ref",
+                      frac=min(_frac_for(du_bound, word), f_ref))
+    rows = []
+    for i in range(nk):
+        Li = float(aw.L[i]) * phi
+        if Li == 0.0:
+            continue
+        wide = state_rows[i].wide
+        r, f = _row(f"x{i}", [Li], ["du_aw"], S, 32 if wide else word, 64 if wide else acc,
+                    S[f"x{i}"].frac, wide=wide)
+        if f != S[f"x{i}"].frac:
+            raise VerificationError(f"--precision {precision}: the anti-windup gain of x{i} cannot reach "
+                                    "the state format")
+        rows.append((i, r))
+    return {"aw_rows": tuple(rows), "aw_du_shift": f_ref - S["du_aw"].frac,
+            "aw_applied_shift": f_ea - S["du_aw"].frac, "aw_iref_shift": f_ea - f_ref,
+            "aw_i_max_meas_q": min(int(round(i_max * 2.0 ** S["i_meas"].frac)), (1 << (word - 1)) - 1)}
+
+
 def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str = "none",
                margin: float = 2.0, check: bool = True, arithmetic: str = "auto",
                target_rel: float | None = None) -> FixedPlan:
@@ -690,15 +743,28 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
     A, B, C, D = _upper_matrices(dd)
     nk = A.shape[0]
     R = np.array([ranges.stroke, ranges.body_velocity])
-    Gx, _ = l1_gains(A, B, C, D)
-    xb_l1 = Gx @ R
+    aw = getattr(dd, "anti_windup", None)
+    aw_bound = aw.state_bound if aw is not None and aw.active and aw.state_bound is not None else None
+    try:
+        Gx, _ = l1_gains(A, B, C, D)
+        xb_l1 = Gx @ R
+    except VerificationError:
+        if aw_bound is None:
+            raise
+        xb_l1 = None        # open-loop-unstable controller: only the conditioned bound exists
+    if aw_bound is not None:
+        # with the anti-windup the state follows (Ad - L Cd) xi + (Bd - L Dd) y + L u_applied in
+        # every regime: its l1 bound is the guarantee; the format also keeps the linear bound's
+        # range (max of the two), so that the unsaturated arithmetic is that of the plain controller
+        xb_aw = np.asarray(aw_bound, float)
+        xb_l1 = xb_aw if xb_l1 is None else np.maximum(xb_l1, xb_aw)
     sim = simulated_peaks(dd) if tighten == "simulated" else None
 
     S: dict[str, Signal] = {}
     S["stroke"] = _sig("stroke", "m", word, ranges.stroke, "plausibility range")
     S["body_velocity"] = _sig("body_velocity", "m/s", word, ranges.body_velocity, "plausibility range")
     for i in range(nk):
-        b, src = float(xb_l1[i]), "l1 guarantee"
+        b, src = float(xb_l1[i]), "l1 guarantee" + (" (with anti-windup)" if aw_bound is not None else "")
         if sim is not None and margin * sim["x"][i] < b:
             b, src = margin * float(sim["x"][i]), f"simulated peak x {margin:g}"
         S[f"x{i}"] = _sig(f"x{i}", "-", word, b, src, l1=xb_l1[i],
@@ -759,6 +825,7 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
                     ("current error", e_acc_max), ("sigma (int32)", sigma_max_q + amax - (1 << 31) + 1)):
         if v > amax:
             raise VerificationError(f"--precision {precision}: {what} could overflow the accumulator")
+    aw_part = _anti_windup_rows(dd, S, state_rows, out_row, word, acc, i_max, f_ea, e_meas_mul, precision)
     notes = [
         "integer q stands for q * 2^-frac; Qm.n with m = word - 1 - n (m may be negative)",
         "upper-state ranges: " + ("l1 (peak-to-peak) guarantee for inputs within the plausibility "
@@ -780,7 +847,7 @@ def plan_fixed(dd, precision: str, *, ranges: Ranges | None = None, tighten: str
                      sigma_narrow_shift=narrow, cl_u_row=u_row, u_max_q=u_max_q,
                      e_meas_mul=e_meas_mul, e_ref_mul=e_ref_mul, e_shift=e_shift, du_shift=du_shift,
                      cl_sigma_row=sig_row, sigma_max_q=sigma_max_q, anti_windup=cl.anti_windup,
-                     notes=tuple(notes))
+                     notes=tuple(notes), **aw_part)
     if check:
         chk = check_quantized(dd, plan)
         plan.checks.update(chk)

@@ -133,16 +133,33 @@ int main(void)
     PIL_CURRENT_T cur;
     out_t o;
     uint32_t k, j;
+#if defined(PIL_UPPER_APPLIED)
+    unsigned int supply_limited = 0u;
+#endif
     o.n = 0u;
     PIL_UPPER_INIT(&up);
     PIL_CURRENT_INIT(&cur);
     for (k = 0u; k < (uint32_t)PIL_N_UPPER; ++k) {
-        const PIL_SIGNAL_T i_ref = PIL_UPPER_STEP(&up, pil_stroke[k], pil_body_velocity[k]);
+        PIL_SIGNAL_T i_ref;
+#if defined(PIL_UPPER_APPLIED)
+        /* the supply limited the current loop in the last period: report the measured current
+           (the upper layer's anti-windup, as the generated ctrl step does) */
+        if (supply_limited != 0u) {
+            PIL_UPPER_APPLIED(&up, pil_i_meas[k * PIL_RATIO]);
+        }
+        supply_limited = 0u;
+#endif
+        i_ref = PIL_UPPER_STEP(&up, pil_stroke[k], pil_body_velocity[k]);
         OUT_VALUE(&o, i_ref);
         out_char(&o, ' ');
         out_int(&o, (int32_t)PIL_UPPER_FAULT(&up));
         for (j = 0u; j < (uint32_t)PIL_RATIO; ++j) {
             const PIL_SIGNAL_T u = PIL_CURRENT_STEP(&cur, i_ref, pil_i_meas[k * PIL_RATIO + j]);
+#if defined(PIL_UPPER_APPLIED)
+            if ((PIL_CURRENT_SAT(&cur) & 4u) != 0u) {
+                supply_limited = 1u;
+            }
+#endif
             out_char(&o, ' ');
             OUT_VALUE(&o, u);
             out_char(&o, ' ');

@@ -97,6 +97,7 @@ def pil_config_fixed(prefix: str, word: int) -> str:
             f"#include \"{prefix}.h\"\n#define PIL_FLOAT 0\n#define PIL_SIGNAL_T {t}\n"
             f"#define PIL_UPPER_T {prefix}_upper_instance\n#define PIL_UPPER_INIT {prefix}_upper_init\n"
             f"#define PIL_UPPER_STEP {prefix}_upper_step\n#define PIL_UPPER_FAULT(s) ((s)->status)\n"
+            f"#define PIL_UPPER_APPLIED {prefix}_upper_applied\n"
             f"#define PIL_CURRENT_T {prefix}_current_instance\n#define PIL_CURRENT_INIT {prefix}_current_init\n"
             f"#define PIL_CURRENT_STEP {prefix}_current_step\n"
             f"#define PIL_CURRENT_SAT(s) ((s)->status)\n"
@@ -109,7 +110,8 @@ def float_api(prefix: str) -> dict:
     return {"headers": [f"{prefix}_upper.h", f"{prefix}_current.h"], "float": True,
             "signal_t": f"{prefix}_real", "upper_t": f"{prefix}_upper_instance",
             "upper_init": f"{prefix}_upper_init", "upper_step": f"{prefix}_upper_step",
-            "upper_fault": "(s)->status", "current_t": f"{prefix}_current_instance",
+            "upper_fault": "(s)->status", "upper_applied": f"{prefix}_upper_applied",
+            "current_t": f"{prefix}_current_instance",
             "current_init": f"{prefix}_current_init", "current_step": f"{prefix}_current_step",
             "current_sat": "(s)->status"}
 
@@ -137,6 +139,8 @@ def pil_config(api: dict) -> str:
             f"#define PIL_SIGNAL_T {api['signal_t']}\n"
             f"#define PIL_UPPER_T {api['upper_t']}\n#define PIL_UPPER_INIT {api['upper_init']}\n"
             f"#define PIL_UPPER_STEP {api['upper_step']}\n#define PIL_UPPER_FAULT(s) ({api['upper_fault']})\n"
+            + (f"#define PIL_UPPER_APPLIED {api['upper_applied']}\n" if api.get("upper_applied") else "")
+            + 
             f"#define PIL_CURRENT_T {api['current_t']}\n#define PIL_CURRENT_INIT {api['current_init']}\n"
             f"#define PIL_CURRENT_STEP {api['current_step']}\n"
             f"#define PIL_CURRENT_SAT(s) ({api['current_sat']})\n")
@@ -153,11 +157,16 @@ def model_output(plan, inputs: dict) -> str:
     r = inputs["ratio"]
     lines = []
     im = inputs["i_meas"]
+    limited = False
     for k, (s, v) in enumerate(zip(inputs["stroke"], inputs["body_velocity"])):
+        if limited:     # supply-limited last period: the anti-windup report, as pil.c does
+            up.applied_int(im[k * r])
+        limited = False
         i = up.step_int(s, v)
         parts = [str(i), str(up.status)]
         for j in range(r):
             u = cur.step_int(i, im[k * r + j])
+            limited = limited or bool(cur.status & 4)
             parts += [str(u), str(cur.status)]
         lines.append(" ".join(parts))
     return "\n".join(lines) + "\n"

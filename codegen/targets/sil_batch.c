@@ -12,6 +12,15 @@ void sil_upper_init(void *s);
 void sil_current_init(void *s);
 PIL_SIGNAL_T sil_upper_step(void *s, PIL_SIGNAL_T stroke, PIL_SIGNAL_T body_velocity, unsigned int *status);
 PIL_SIGNAL_T sil_current_step(void *s, PIL_SIGNAL_T i_ref, PIL_SIGNAL_T i_meas, unsigned int *status);
+#if defined(PIL_UPPER_APPLIED)
+void sil_upper_applied(void *s, PIL_SIGNAL_T i_applied);
+
+/* the anti-windup report of a supply-limited period (<prefix>_upper_applied) */
+void sil_upper_applied(void *s, PIL_SIGNAL_T i_applied)
+{
+    PIL_UPPER_APPLIED((PIL_UPPER_T *)s, i_applied);
+}
+#endif
 void sil_batch_upper(uint32_t n, const PIL_SIGNAL_T *stroke, const PIL_SIGNAL_T *body_velocity,
                      PIL_SIGNAL_T *i_ref, unsigned int *status);
 void sil_batch_current(uint32_t n, const PIL_SIGNAL_T *i_ref, const PIL_SIGNAL_T *i_meas,
