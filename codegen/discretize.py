@@ -610,8 +610,8 @@ class TwoLayerReference:
     """Python reference of the generated two-layer step: one call per current-loop sample
     (``ts = ts_lower``); the upper controller runs on samples 0, N, 2N, ... (N = ``dd.ratio``) and its
     i_ref is held in between. When the current loop reported supply saturation (status SATURATED)
-    during the last upper period, the upper step is first told the measured current
-    (``UpperReference.applied(i_meas)``). ``step(y, i_meas) -> U``."""
+    during the last upper period, the upper step is first told the current measured at the last
+    current-loop sample of that period (``UpperReference.applied``). ``step(y, i_meas) -> U``."""
 
     def __init__(self, dd: DiscreteDesign):
         self.dd = dd
@@ -626,15 +626,17 @@ class TwoLayerReference:
         self.tick = 0
         self.i_ref = 0.0
         self.supply_limited = False
+        self.i_meas_last = 0.0
 
     def step(self, y, i_meas: float) -> float:
         if self.tick == 0:
             if self.supply_limited:  # the supply limited the last period: tell the upper layer
-                self.upper.applied(i_meas)
+                self.upper.applied(self.i_meas_last)
             self.supply_limited = False
             self.i_ref = self.upper.step(y)
         self.tick = self.tick + 1 if self.tick + 1 < self.dd.ratio else 0
         u = self.lower.step(self.i_ref, i_meas)
         if self.lower.status & STATUS_SATURATED:
             self.supply_limited = True
+        self.i_meas_last = float(i_meas)
         return u

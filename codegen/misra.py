@@ -279,8 +279,9 @@ DEVIATIONS: tuple[Deviation, ...] = (
         "the bit-true model performs the same clamp on the same name."),
     Deviation(
         "fx-api-linkage", "8.7", FIXED_C,
-        r"^(void|int(16|32)_t) regen_s\d+_fx(16|32)_(upper_step|current_step|ctrl_reset)\(",
-        "The upper and current-loop steps and the reset are the integrator's API (declared in the "
+        r"^(void|int(16|32)_t) regen_s\d+_fx(16|32)_(upper_step|upper_applied|current_step|ctrl_reset)\(",
+        "The upper and current-loop steps (with the upper layer's applied-current report) and the "
+        "reset are the integrator's API (declared in the "
         "header, called by the application, which is not part of the emission); external "
         "linkage is what lets the layers run on separate tasks or processors."),
     Deviation(

@@ -383,14 +383,21 @@ class SilUpper(_Block):
     def step(self, y) -> float:
         return float(self._step(self._p, float(y[0]), float(y[1])))
 
+    # False: the simulator does not report supply saturation to this block (as the CAN ECU node,
+    # whose upper step conditions on its own i_ref limit only)
+    report_applied = True
+
     def applied(self, i_applied: float) -> None:
         """``<prefix>_upper_applied``: the current actually applied in the last period (A)."""
-        getattr(self.L.lib, f"{self.L.prefix}_upper_applied")(self._p, float(i_applied))
+        if self.report_applied:
+            getattr(self.L.lib, f"{self.L.prefix}_upper_applied")(self._p, float(i_applied))
 
     @property
-    def c_applied(self) -> int:
+    def c_applied(self) -> int | None:
         """Address of ``<prefix>_upper_applied`` (the simulator's C engine calls it after a
-        supply-saturated upper period, as ``<prefix>_ctrl_step`` does)."""
+        supply-saturated upper period, as ``<prefix>_ctrl_step`` does); None when not reported."""
+        if not self.report_applied:
+            return None
         return ctypes.cast(getattr(self.L.lib, f"{self.L.prefix}_upper_applied"), ctypes.c_void_p).value
 
     @property

@@ -12,7 +12,8 @@ upper : attribute ``ts`` (s), ``reset()``, ``step(y) -> i_ref``; ``y`` is an nda
     with the plant; its output is read at every lower sample.
     Optional: ``applied(i_meas)`` (anti-windup, docs/design-notes.md#upper-anti-windup): called at an
     upper instant, before ``step``, when the lower block reported supply saturation since the last
-    one; ``xi`` (the state, for ``max_abs_controller_state``).
+    one, with the measured current of the last lower sample; ``xi`` (the state, for
+    ``max_abs_controller_state``).
 lower : attribute ``ts`` (s), ``reset()``, ``step(i_ref, i_meas) -> U`` (V, within +/- supply).
     Optional ``status`` (bit 4: the supply limited U in the last step).
 c_step (optional, either block) : ``(function address, instance address, "float" | "double")`` of
@@ -446,8 +447,9 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
     """Generic loop for any controller objects (same instants and operations as the C kernel).
 
     ``limited[0]``: the lower block reported supply saturation (``status`` bit 4) since the last
-    upper instant; the next upper instant then first calls ``upper.applied(i_meas)`` (when the
-    upper block has it), as the generated ``<prefix>_ctrl_step`` does."""
+    upper instant; the next upper instant then first calls ``upper.applied(limited[1])``, the
+    measured current of the last lower sample (when the upper block has it), as the generated
+    ``<prefix>_ctrl_step`` does."""
     is_cont = isinstance(upper, ContinuousUpper)
     applied = getattr(upper, "applied", None)
     for k in range(n_lower):
@@ -459,7 +461,7 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
             hold[0] = upper.output(s[5:], y)
         elif (k0 + k) % ratio == 0:
             if limited[0] and applied is not None:
-                applied(i_meas)
+                applied(limited[1])     # the current of the period's last lower sample
             limited[0] = 0.0
             hold[0] = float(upper.step(y))
             xi = getattr(upper, "xi", None)
@@ -476,6 +478,7 @@ def _python_loop(n_lower, m_sub, ratio, k0, Phi, Gu, Gw, w, upper, lower, open_c
             u_in = U
             if int(getattr(lower, "status", 0)) & 4:
                 limited[0] = 1.0
+            limited[1] = i_meas
         out_u[k], out_iref[k], out_imeas[k] = U, i_ref, i_meas
         base = k * m_sub
         for m in range(m_sub):
@@ -627,7 +630,8 @@ def simulate(params: Params, road: Road, upper, lower, *, duration: float | None
     out_iref = np.empty(n_lower)
     out_imeas = np.empty(n_lower)
     xk = np.ascontiguousarray(upper.xi.copy()) if isinstance(upper, DiscreteUpper) else np.zeros(1)
-    limited = np.zeros(1)     # supply saturation since the last upper instant (both engines)
+    # [supply saturation since the last upper instant, i_meas of the last lower sample] (both engines)
+    limited = np.zeros(2)
     xmax = np.zeros(1)        # max |xi| of a discrete upper controller over the run
     if isinstance(upper, DiscreteUpper):
         aw_arrays = (upper.law, upper.xi_limit, np.array([upper.i_last]), limited, xmax)

@@ -218,7 +218,7 @@ def test_all_schemes_and_the_two_layer_block(scheme, precision):
     for k in range(len(I)):
         if k % r == 0:
             if limited:
-                L.sil_upper_applied(ub, lib.ct(int(I[k])))
+                L.sil_upper_applied(ub, lib.ct(int(I[k - 1])))  # the period's last sample
                 reports += 1
             limited = False
             i_ref = L.sil_upper_step(ub, int(S[k]), int(V[k]), ctypes.byref(st))

@@ -44,6 +44,9 @@ def in_process(params, road, emission, net: Network | None = None, *, duration: 
 
     lib = sil.load(emission)
     upper = lib.upper()
+    # the ECU node conditions on its own i_ref limit only (no supply-saturation report: the
+    # drive's MotorStatus would reach it two cycles late), so the reference does the same
+    upper.report_applied = False
     if net is not None:
         upper = QuantisedUpper(upper, net)
     return simulate(params, road, upper, lib.lower(), duration=duration, substeps=substeps,

@@ -264,17 +264,19 @@ class FixedTwoLayer:
         self.i_ref = 0
         self.tick = 0
         self.supply_limited = False
+        self.i_meas_last = 0
 
     def step_int(self, stroke: int, body_velocity: int, i_meas: int) -> int:
         if self.tick == 0:
             if self.supply_limited:      # the supply limited the last period (anti-windup)
-                self.upper.applied_int(i_meas)
+                self.upper.applied_int(self.i_meas_last)
             self.supply_limited = False
             self.i_ref = self.upper.step_int(stroke, body_velocity)
         self.tick = self.tick + 1 if self.tick + 1 < self.ratio else 0
         u = self.current.step_int(self.i_ref, i_meas)
         if self.current.status & STATUS_SATURATED:
             self.supply_limited = True
+        self.i_meas_last = i_meas
         return u
 
 

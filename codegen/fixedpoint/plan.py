@@ -700,6 +700,17 @@ def _anti_windup_rows(dd, S: dict, state_rows, out_row, word: int, acc: int, i_m
             raise VerificationError(f"--precision {precision}: the anti-windup gain of x{i} cannot reach "
                                     "the state format")
         rows.append((i, r))
+    if rows and not any(r.wide for _, r in rows):
+        # one rounding shift for every row (the smallest; the others' coefficients lose those
+        # bits): the C then runs the rows as one loop with a constant shift (code size on the M0)
+        sh = min(r.shift for _, r in rows)
+        if sh >= 1:
+            f_du = S["du_aw"].frac
+            rows = [(i, Row(dst=r.dst, terms=((int(round(float(aw.L[i]) * phi * 2.0 ** (S[f"x{i}"].frac + sh - f_du))),
+                                               "du_aw", r.terms[0][2]),),
+                            acc_frac=S[f"x{i}"].frac + sh, shift=sh))
+                    for i, r in rows]
+            rows = [(i, r) for i, r in rows if r.terms[0][0] != 0]
     return {"aw_rows": tuple(rows), "aw_du_shift": f_ref - S["du_aw"].frac,
             "aw_applied_shift": f_ea - S["du_aw"].frac, "aw_iref_shift": f_ea - f_ref,
             "aw_i_max_meas_q": min(int(round(i_max * 2.0 ** S["i_meas"].frac)), (1 << (word - 1)) - 1)}

@@ -35,6 +35,9 @@ def _row_kinds(plan: FixedPlan) -> dict:
             "narrow_x": any(not r.wide for r in ext),
             "n_xi": len(names("xi")), "n_xw": len(names("xw")), "xi_names": names("xi"),
             "xw_names": names("xw"), "n_er": len(plan.er_slots),
+            # the anti-windup rows as a loop over arrays: every row narrow, in xi, with a shift
+            "aw_loop": bool(plan.aw_rows) and all(not r.wide and r.shift == plan.aw_rows[0][1].shift > 0
+                                                  and slot[i][0] == "xi" for i, r in plan.aw_rows),
             "er_names": [f"x{i}" for i in plan.er_slots],
             "levels": "; ".join(",".join(f"x{i}" for i in b) + " " + L
                                 for b, L in zip(plan.blocks, plan.block_levels))}

@@ -59,8 +59,8 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
         if (upper == 3) {
             if ((k0 + k) % ratio == 0) {
                 /* supply saturation in the last upper period: report the measured current */
-                if (*limited != 0.0 && afn != 0) call_applied(afn, uinst, ufloat, i_meas);
-                *limited = 0.0;
+                if (limited[0] != 0.0 && afn != 0) call_applied(afn, uinst, ufloat, limited[1]);
+                limited[0] = 0.0;
                 *iref_hold = call_step(ufn, uinst, ufloat, y0, y1);
                 if (sfn != 0) {         /* the block's state, for max |xi| */
                     ((state_fn)sfn)(uinst, xs);
@@ -69,15 +69,16 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
             }
         } else if (upper == 1) {
             if ((k0 + k) % ratio == 0) {
-                if (*limited != 0.0 && isfinite(i_meas)) {
-                    double du = clip(i_meas, -i_max, i_max) - *ilast;
+                if (limited[0] != 0.0 && isfinite(limited[1])) {
+                    /* limited[1]: the measured current of the period's last lower sample */
+                    double du = clip(limited[1], -i_max, i_max) - *ilast;
                     if (du != 0.0) {
                         for (int j = 0; j < nk; ++j) xk[j] = xk[j] + law[j] * du;
                         *ilast += du;
                         (void)guard(nk, xk, xlim, ilast);
                     }
                 }
-                *limited = 0.0;
+                limited[0] = 0.0;
                 double u = 0.0;
                 for (int j = 0; j < nk; ++j) u += Ck[j] * xk[j];
                 u += Dk[0] * y0 + Dk[1] * y1;
@@ -109,12 +110,12 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
         double i_ref = *iref_hold;
         if (lower == 3) {
             U = call_step(lfn, linst, lfloat, i_ref, i_meas);
-            if (fabs(U) >= lumax) *limited = 1.0;   /* the generated step clamps to exactly U_MAX */
+            if (fabs(U) >= lumax) limited[0] = 1.0;   /* the generated step clamps to exactly U_MAX */
         } else if (lower == 2) {
             double u_unsat = -k1 * i_meas - k2 * (*sigma);
             U = clip(u_unsat, -umax, umax);
             int sat = U != u_unsat;
-            if (sat) *limited = 1.0;
+            if (sat) limited[0] = 1.0;
             double e = i_meas - i_ref;
             if (aw == 1) {
                 *sigma += ts * (e + kaw * (u_unsat - U));
@@ -129,6 +130,7 @@ int sim_run(int n_lower, int m_sub, int ratio, long k0, int np_,
         } else {
             U = 0.0;
         }
+        limited[1] = i_meas;
         out_u[k] = U;
         out_iref[k] = i_ref;
         out_imeas[k] = i_meas;

@@ -145,7 +145,7 @@ int main(void)
         /* the supply limited the current loop in the last period: report the measured current
            (the upper layer's anti-windup, as the generated ctrl step does) */
         if (supply_limited != 0u) {
-            PIL_UPPER_APPLIED(&up, pil_i_meas[k * PIL_RATIO]);
+            PIL_UPPER_APPLIED(&up, pil_i_meas[(k * PIL_RATIO) - 1u]);  /* its last sample */
         }
         supply_limited = 0u;
 #endif

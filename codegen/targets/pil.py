@@ -160,7 +160,7 @@ def model_output(plan, inputs: dict) -> str:
     limited = False
     for k, (s, v) in enumerate(zip(inputs["stroke"], inputs["body_velocity"])):
         if limited:     # supply-limited last period: the anti-windup report, as pil.c does
-            up.applied_int(im[k * r])
+            up.applied_int(im[k * r - 1])
         limited = False
         i = up.step_int(s, v)
         parts = [str(i), str(up.status)]
