@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 390; sampled closed loop max |z| = 0.996110
  * Precision : float (target host)
- * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
+ * Inputs    : sha256 87f0a3ce70bc67b1bcde5aeb114143c50350bd5e1fabe806907265b148dfd56c
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -29,6 +29,8 @@ void regen_s2_ctrl_init(regen_s2_ctrl_instance *s)
     regen_s2_current_init(&s->current);
     s->i_ref = 0.0f;
     s->tick = 0u;
+    s->supply_limited = 0u;
+    s->i_meas_last = 0.0f;
 }
 
 void regen_s2_ctrl_reset(regen_s2_ctrl_instance *s)
@@ -37,14 +39,28 @@ void regen_s2_ctrl_reset(regen_s2_ctrl_instance *s)
     regen_s2_current_reset(&s->current);
     s->i_ref = 0.0f;
     s->tick = 0u;
+    s->supply_limited = 0u;
+    s->i_meas_last = 0.0f;
 }
 
 regen_s2_real regen_s2_ctrl_step(regen_s2_ctrl_instance *s, regen_s2_real stroke, regen_s2_real body_velocity, regen_s2_real i_meas)
 {
+    regen_s2_real u;
     /* the upper controller runs on samples 0, N, 2N, ...; its i_ref is held in between */
     if (s->tick == 0u) {
+        if (s->supply_limited != 0u) {
+            /* the supply limited the current loop during the last period: the force applied was
+             * phi i_meas (its last sample), not phi i_ref (anti-windup of the upper layer) */
+            regen_s2_upper_applied(&s->upper, s->i_meas_last);
+        }
+        s->supply_limited = 0u;
         s->i_ref = regen_s2_upper_step(&s->upper, stroke, body_velocity);
     }
     s->tick = ((s->tick + 1u) < REGEN_S2_CTRL_RATIO) ? (s->tick + 1u) : 0u;
-    return regen_s2_current_step(&s->current, s->i_ref, i_meas);
+    u = regen_s2_current_step(&s->current, s->i_ref, i_meas);
+    if ((s->current.status & REGEN_S2_STATUS_SATURATED) != 0u) {
+        s->supply_limited = 1u;
+    }
+    s->i_meas_last = i_meas;
+    return u;
 }

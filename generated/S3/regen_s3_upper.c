@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
+ * Inputs    : sha256 87f0a3ce70bc67b1bcde5aeb114143c50350bd5e1fabe806907265b148dfd56c
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -32,11 +32,24 @@
  * phi = 90 N/A at generation, so the step gives i_ref (A) without a division. It is limited to
  * +/- I_MAX (the force limit umax / phi). The products with the structural zeros of the
  * realization are not computed.
+ *
+ * Anti-windup (observer form, docs/design-notes.md#upper-anti-windup): while i_ref is limited,
+ * xi[k+1] = AD xi + BD y + LAW (i_applied - i_ref_unlimited), LAW = phi L (A^-1), so that the state
+ * follows xi[k+1] = (AD - L CD) xi + (BD - L DD) y + L u_applied, whose dynamics have every pole
+ * inside |z| < 0.98 (max |z| 0.965312): the state stays bounded under any
+ * saturation, open-loop-unstable controllers included. i_applied is the limited i_ref, or the
+ * current the caller reports with regen_s3_upper_applied (supply-limited current loop). The
+ * correction is added only when something was limited: an unsaturated step is the plain update.
+ *
+ * Scaling and overflow behaviour: every state is checked after the update (integer tests of its
+ * bits); a non-finite state, or one beyond twice its guaranteed bound, sets status OVERFLOW and
+ * faults, resets the state to zero (the controller's rest state) and returns the safe 0 A.
  */
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
 #define VEL_RANGE_BITS    0x40A00000u  /* 5.0f m/s: plausibility limit of the body velocity */
+#define I_RANGE_BITS      0x439C2883u  /* 312.316498f A: plausibility limit of a reported applied current */
 
 /*
  * Input checks on the IEEE-754 bits as integers: for a finite limit L >= 0,
@@ -58,6 +71,33 @@ static uint32_t regen_s3_upper_magnitude_bits(regen_s3_real x)
     return r.bits & 0x7FFFFFFFu;
 }
 
+/* A^-1 (state units per A of limited current): phi L of the observer-form anti-windup */
+static const regen_s3_real REGEN_S3_LAW[4] = { 0.0951281637f, 0.0794280544f, 0.139926761f, 0.420500576f };
+
+/* Check the state after an update: a non-finite or out-of-range state is reset to zero
+ * (status OVERFLOW); returns 1 when it was. */
+static unsigned int regen_s3_upper_guard(regen_s3_upper_instance *s)
+{
+    /* |xi| plausibility limits: twice the guaranteed bound of each state (119.134979f, 261.011963f, 235.247604f, 507.262726f) */
+    static const uint32_t XI_LIMIT_BITS[4] = { 0x42EE451Cu, 0x43828188u, 0x436B3F63u, 0x43FDA1A1u };
+    unsigned int i;
+    unsigned int bad = 0u;
+    for (i = 0u; i < REGEN_S3_UPPER_NSTATES; ++i) {
+        if (regen_s3_upper_magnitude_bits(s->xi[i]) > XI_LIMIT_BITS[i]) {
+            bad = 1u;
+        }
+    }
+    if (bad != 0u) {
+        for (i = 0u; i < REGEN_S3_UPPER_NSTATES; ++i) {
+            s->xi[i] = 0.0f;
+        }
+        s->status |= REGEN_S3_STATUS_OVERFLOW;
+        s->faults |= REGEN_S3_STATUS_OVERFLOW;
+        s->i_ref = 0.0f;
+    }
+    return bad;
+}
+
 void regen_s3_upper_init(regen_s3_upper_instance *s)
 {
     regen_s3_upper_reset(s);
@@ -71,6 +111,33 @@ void regen_s3_upper_reset(regen_s3_upper_instance *s)
     }
     s->status = 0u;
     s->faults = 0u;
+    s->i_ref = 0.0f;
+}
+
+void regen_s3_upper_applied(regen_s3_upper_instance *s, regen_s3_real i_applied)
+{
+    /* a non-finite or implausible report carries no information: ignored (the current loop
+     * flags the measurement itself) */
+    if (regen_s3_upper_magnitude_bits(i_applied) <= I_RANGE_BITS) {
+        regen_s3_real i_lim;
+        regen_s3_real du;
+        if (i_applied > I_MAX) {
+            i_lim = I_MAX;
+        } else if (i_applied < -I_MAX) {
+            i_lim = -I_MAX;
+        } else {
+            i_lim = i_applied;
+        }
+        du = i_lim - s->i_ref;
+        if (du != 0.0f) {
+            unsigned int i;
+            for (i = 0u; i < REGEN_S3_UPPER_NSTATES; ++i) {
+                s->xi[i] += REGEN_S3_LAW[i] * du;
+            }
+            s->i_ref = i_lim;
+            (void)regen_s3_upper_guard(s);
+        }
+    }
 }
 
 regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stroke, regen_s3_real body_velocity)
@@ -107,6 +174,7 @@ regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stro
         }
         s->faults |= s->status;
         i_ref = 0.0f;
+        s->i_ref = 0.0f;
     } else {
         i_ref = (CD[0] * x0) + (CD[1] * x1) + (CD[3] * x3) + (DD[0] * stroke) + (DD[1] * body_velocity);
         s->xi[0] = (BD[0][0] * stroke) + (BD[0][1] * body_velocity) + (AD[0][0] * x0);
@@ -117,9 +185,19 @@ regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stro
         s->status = 0u;
         /* one comparison of the magnitude on the common (unsaturated) path */
         if (fabsf(i_ref) > I_MAX) {
-            i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
+            const regen_s3_real i_lim = (i_ref > 0.0f) ? I_MAX : -I_MAX;
+            const regen_s3_real du = i_lim - i_ref;  /* A: exact, non-zero only when limited */
+            s->xi[0] += REGEN_S3_LAW[0] * du;
+            s->xi[1] += REGEN_S3_LAW[1] * du;
+            s->xi[2] += REGEN_S3_LAW[2] * du;
+            s->xi[3] += REGEN_S3_LAW[3] * du;
+            i_ref = i_lim;
             s->status = REGEN_S3_STATUS_SATURATED;
             s->faults |= REGEN_S3_STATUS_SATURATED;
+        }
+        s->i_ref = i_ref;
+        if (regen_s3_upper_guard(s) != 0u) {
+            i_ref = 0.0f;
         }
     }
     return i_ref;

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
+ * Inputs    : sha256 87f0a3ce70bc67b1bcde5aeb114143c50350bd5e1fabe806907265b148dfd56c
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -38,6 +38,7 @@ typedef struct {
     regen_s3_real xi[REGEN_S3_UPPER_NSTATES]; /* controller state (emitted coordinates) */
     unsigned int status;  /* status bits of the last step */
     unsigned int faults;  /* OR of the status bits since the last reset */
+    regen_s3_real i_ref;  /* A: the last output (limited), the anti-windup's applied current */
 } regen_s3_upper_instance;
 
 /* Initialise an instance (state zero, no faults). */
@@ -45,9 +46,16 @@ void regen_s3_upper_init(regen_s3_upper_instance *s);
 /* Reset the state and clear the fault flags. */
 void regen_s3_upper_reset(regen_s3_upper_instance *s);
 /* One sample: stroke (m) and body velocity (m/s) -> current reference (A), limited to +/- 11.1111 A
- * (status SATURATED). A NaN or infinite input returns 0 A with status NONFINITE, an input beyond
- * its plausibility range 0 A with status RANGE; the state is then held. */
+ * (status SATURATED; the anti-windup then conditions the state). A NaN or infinite input returns 0 A
+ * with status NONFINITE, an input beyond its plausibility range 0 A with status RANGE; the state
+ * is then held. A state that would become non-finite or leave its guaranteed range returns 0 A
+ * with status OVERFLOW and the state reset to zero. */
 regen_s3_real regen_s3_upper_step(regen_s3_upper_instance *s, regen_s3_real stroke, regen_s3_real body_velocity);
+/* Report the current actually applied during the last upper period (A), when it differed from
+ * the reference (the current loop was supply-limited): the anti-windup corrects the state by
+ * LAW (clamp(i_applied, +/- I_MAX) - last i_ref). Call it before the next regen_s3_upper_step;
+ * regen_s3_ctrl_step does. A non-finite or implausible value is ignored. */
+void regen_s3_upper_applied(regen_s3_upper_instance *s, regen_s3_real i_applied);
 
 #ifdef __cplusplus
 }
