@@ -18,7 +18,8 @@ Files of a float/double emission with prefix ``regen_<scheme>`` (e.g. ``regen_s1
 ``Makefile``, ``CMakeLists.txt`` static library ``lib<prefix>.a`` for integrators;
 ``README.md``           integration notes: call sequence, rates, limits, fault behaviour, guarantee;
 ``MISRA_DEVIATIONS.md`` the MISRA C:2012 deviation record (:mod:`codegen.misra`);
-``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files.
+``manifest.json``       design, matrices as emitted, limits, function signatures, sha256 of files,
+                        ``anti_windup`` (law, gain L, saturated-mode poles, guaranteed state bound).
 ``report.html``         code-generation report (:mod:`codegen.codereport`), rendered from the manifest.
 
 Fixed point (``fixed16``/``fixed32``) is rendered by :func:`codegen.fixedpoint.render_fixed`, the

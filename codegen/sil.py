@@ -109,6 +109,18 @@ void sil_current_run({p}_current_instance *s, const double *in, double *out, uns
     }}
 }}
 
+/* as sil_ctrl_run, and the held i_ref of each step (A) */
+void sil_ctrl_run_i_ref({p}_ctrl_instance *s, const double *in, double *out, double *i_ref, unsigned int *status, size_t n)
+{{
+    size_t k;
+    for (k = 0u; k < n; ++k) {{
+        out[k] = (double){p}_ctrl_step(s, ({p}_real)in[3u * k], ({p}_real)in[3u * k + 1u],
+                                       ({p}_real)in[3u * k + 2u]);
+        i_ref[k] = (double)s->i_ref;
+        status[k] = s->upper.status | (s->current.status << 8);
+    }}
+}}
+
 /* in: n x 3 (stroke, body velocity, i_meas); out: n U; status: upper | current << 8 */
 void sil_ctrl_run({p}_ctrl_instance *s, const double *in, double *out, unsigned int *status, size_t n)
 {{
@@ -323,6 +335,8 @@ class SilLibrary:
         lib.sil_current_sigma.argtypes, lib.sil_current_sigma.restype = [vp], ctypes.c_double
         lib.sil_upper_state.argtypes, lib.sil_upper_state.restype = [vp, _dp], None
         lib.sil_upper_set_state.argtypes, lib.sil_upper_set_state.restype = [vp, _dp], None
+        lib.sil_ctrl_run_i_ref.argtypes = [vp, _dp, _dp, _dp, _up, ctypes.c_size_t]
+        lib.sil_ctrl_run_i_ref.restype = None
         f = getattr(lib, f"{prefix}_upper_applied")
         f.argtypes, f.restype = [vp, R], None
         self.u_max = None   # set by load(): the supply limit as the C clamps to it (V)
@@ -471,6 +485,15 @@ class SilTwoLayer(_Block):
 
     def step(self, y, i_meas: float) -> float:
         return float(self._step(self._p, float(y[0]), float(y[1]), float(i_meas)))
+
+    def run_i_ref(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`run`, with the held current reference of each step: (U, i_ref, status)."""
+        x = np.ascontiguousarray(inputs, float).reshape(-1, 3)
+        out, iref = np.empty(x.shape[0]), np.empty(x.shape[0])
+        st = np.empty(x.shape[0], dtype=np.uintc)
+        self.L.lib.sil_ctrl_run_i_ref(self._p, _ptr(x, _dp), _ptr(out, _dp), _ptr(iref, _dp),
+                                      _ptr(st, _up), x.shape[0])
+        return out, iref, st.astype(int)
 
 
 def load(emission, compiler: str = "gcc", *, opt: str = "-O2") -> SilLibrary:

@@ -84,13 +84,11 @@ def road_sequence() -> np.ndarray:
 
 
 def sil_float(seq: np.ndarray) -> dict[str, np.ndarray]:
-    """The SIL library (codegen.sil) on ``seq``: voltage and status of the two-layer step, i_ref of
-    the upper step on every ratio-th sample (held in between, as the two-layer step holds it)."""
+    """The SIL library (codegen.sil) on ``seq``: voltage, held i_ref and status of the two-layer
+    step (its i_ref: the upper step's, which after a supply-limited period has been told the
+    applied current -- the anti-windup -- so it is not the upper block run alone)."""
     L = library("S1", "float", "gcc")
-    u, status = L.two_layer().run(seq)
-    ratio = emission("S1", "float").discrete.ratio
-    i_up, _ = L.upper().run(seq[::ratio, :2])
-    i_ref = np.repeat(i_up, ratio)[: len(seq)]
+    u, i_ref, status = L.two_layer().run_i_ref(seq)
     return {"voltage": u, "i_ref": i_ref, "status": status, "faults": np.bitwise_or.accumulate(status)}
 
 

@@ -267,4 +267,12 @@ def test_emit_flags_an_open_loop_unstable_controller(tmp_path, capsys, scheme, m
         assert m["controller_stability"]["warning"] is None and "unstable" not in err
     else:
         assert m["controller_stability"]["max_abs_pole"] > 1.0
+        # the default anti-windup bounds its state under saturation: no warning; without it, one
+        assert m["controller_stability"]["state_bounded_under_saturation"] is True
+        assert m["controller_stability"]["warning"] is None and "unstable" not in err
+        cfg = tmp_path / "none.toml"
+        cfg.write_text('[anti_windup]\nupper = "none"\n')
+        out2 = tmp_path / "out2"
+        assert main(["emit", "--config", str(cfg), "--scheme", scheme, "--mode", mode, "--out", str(out2)]) == 0
+        err = capsys.readouterr().err
         assert "warning: the upper controller is open-loop unstable" in err and err.count("\n") == 1

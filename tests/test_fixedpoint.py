@@ -10,6 +10,8 @@ import re
 from fractions import Fraction
 from types import SimpleNamespace
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -73,8 +75,9 @@ def test_q_formats_hold_their_ranges_with_least_headroom(precision):
     A, B, C, D = fp._upper_matrices(dd())
     Gx, _ = fp.l1_gains(A, B, C, D)
     R = np.array([p.ranges.stroke, p.ranges.body_velocity])
+    aw = np.asarray(dd().anti_windup.state_bound)  # the conditioned state's bound (anti-windup)
     for i in range(p.nk):
-        assert p.signals[f"x{i}"].bound == pytest.approx(float(Gx[i] @ R))
+        assert p.signals[f"x{i}"].bound == pytest.approx(max(float(Gx[i] @ R), float(aw[i])))
     for s in p.signals.values():
         assert s.full_scale > s.bound, s.name                       # holds its range
         assert s.resolution == 2.0 ** -s.frac
@@ -298,7 +301,9 @@ def test_i_ref_error_bound_holds(precision):
             np.column_stack([0.05 * np.sin(np.arange(4000) * 0.02), 0.5 * np.cos(np.arange(4000) * 0.031)])]
     worst = 0.0
     for ys in seqs:
-        m = fp.FixedUpper(p)
+        # the bound is that of the linear arithmetic (the anti-windup rows, which run only while
+        # i_ref is limited, make both controllers follow the conditioned dynamics instead)
+        m = fp.FixedUpper(dataclasses.replace(p, aw_rows=()))
         x = np.zeros(p.nk)
         for y in ys:
             i_f = min(max(float(C[0] @ x + D[0] @ y), -i_max), i_max)

@@ -19,6 +19,8 @@ import time
 from dataclasses import replace
 
 import control
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -139,7 +141,9 @@ def test_i_ref_error_bound_is_tight(dd, precision):
     R = np.array([p.ranges.stroke, p.ranges.body_velocity])
     worst = 0.0
     for ys in (rng.uniform(-1, 1, (4000, 2)) * R, np.sign(rng.standard_normal((4000, 2))) * R * 0.999):
-        m = fp.FixedUpper(p)
+        # the bound is that of the linear arithmetic (the anti-windup rows, which run only while
+        # i_ref is limited, make both controllers follow the conditioned dynamics instead)
+        m = fp.FixedUpper(dataclasses.replace(p, aw_rows=()))
         x = np.zeros(p.nk)
         for y in ys:
             i_f = min(max(float(C[0] @ x + D[0] @ y), -i_max), i_max)

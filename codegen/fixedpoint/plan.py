@@ -42,7 +42,12 @@ pole error is too large. ``arithmetic="plain"`` keeps every block in plain word 
 Range analysis: the bound of each upper state is the l1 (peak-to-peak) gain of the realization
 from each input times that input's configured range: |x_i[k]| <= sum_j R_j sum_k |(A^k B)_ij| for
 every input sequence within the ranges -- a guarantee, because the step rejects inputs outside
-them. Optionally (``tighten="simulated"``) a bound is lowered to ``margin`` x the peak seen along
+them. With the upper anti-windup (docs/design-notes.md#upper-anti-windup) the state follows
+(A - L C) x + (B - L D) y + L u_applied in every regime, so the guaranteed bound is the l1 gain of
+that system (``dd.anti_windup.state_bound``); the format holds the larger of it and the linear
+bound (the only bound of an open-loop-unstable controller is the conditioned one). The anti-windup
+rows (:func:`_anti_windup_rows`) run only when i_ref was limited or a supply-limited period was
+reported. Optionally (``tighten="simulated"``) a bound is lowered to ``margin`` x the peak seen along
 the float closed loop on the bump and the class-C road; such a range is not a guarantee (the state
 then saturates, with status OVERFLOW, instead of wrapping).
 """
@@ -896,8 +901,10 @@ def i_ref_error_bound(dd, plan: FixedPlan) -> float:
     quantization, input quantization, state rounding with or without error feedback, rounding of
     the fine input groups and of i_ref; :func:`_error_parts`) times those errors' amplitudes; the
     i_max clamp is 1-Lipschitz, so it holds after the clamp too. Assumes no state saturates
-    (true for the l1 ranges). Covers the upper controller; the current loop is compared in
-    closed loop.
+    (true for the l1 ranges). Covers the upper controller's linear arithmetic: along a sequence on
+    which i_ref is never limited (the anti-windup rows never run); while limited both controllers
+    follow their conditioned dynamics (docs/design-notes.md#upper-anti-windup). The current loop
+    is compared in closed loop.
     """
     A, B, C, D = _upper_matrices(dd)
     return _error_parts(A, B, C, D, plan.upper_state_rows, plan.upper_output_row, plan.signals,

@@ -49,7 +49,6 @@
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
 #define VEL_RANGE_BITS    0x40A00000u  /* 5.0f m/s: plausibility limit of the body velocity */
-#define I_RANGE_BITS      0x439C2883u  /* 312.316498f A: plausibility limit of a reported applied current */
 
 /*
  * Input checks on the IEEE-754 bits as integers: for a finite limit L >= 0,
@@ -109,16 +108,17 @@ void regen_s2_upper_reset(regen_s2_upper_instance *s)
     for (i = 0u; i < REGEN_S2_UPPER_NSTATES; ++i) {
         s->xi[i] = 0.0f;
     }
+    s->i_ref = 0.0f;
     s->status = 0u;
     s->faults = 0u;
-    s->i_ref = 0.0f;
 }
 
 void regen_s2_upper_applied(regen_s2_upper_instance *s, regen_s2_real i_applied)
 {
     /* a non-finite or implausible report carries no information: ignored (the current loop
      * flags the measurement itself) */
-    if (regen_s2_upper_magnitude_bits(i_applied) <= I_RANGE_BITS) {
+    /* 0x439C2883u: the bits of 312.316498f A, the current sensor's plausibility limit */
+    if (regen_s2_upper_magnitude_bits(i_applied) <= 0x439C2883u) {
         regen_s2_real i_lim;
         regen_s2_real du;
         if (i_applied > I_MAX) {
