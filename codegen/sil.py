@@ -80,6 +80,14 @@ void sil_upper_state(const {p}_upper_instance *s, double *xi)
         xi[i] = (double)s->xi[i];
     }}
 }}
+/* tests only: overwrite the state (e.g. a corrupted NaN state for the OVERFLOW guard) */
+void sil_upper_set_state({p}_upper_instance *s, const double *xi)
+{{
+    size_t i;
+    for (i = 0u; i < (size_t){P}_UPPER_NSTATES; ++i) {{
+        s->xi[i] = ({p}_real)xi[i];
+    }}
+}}
 
 /* in: n x 2 (stroke, body velocity); out: n i_ref; status: n */
 void sil_upper_run({p}_upper_instance *s, const double *in, double *out, unsigned int *status, size_t n)
@@ -98,6 +106,18 @@ void sil_current_run({p}_current_instance *s, const double *in, double *out, uns
     for (k = 0u; k < n; ++k) {{
         out[k] = (double){p}_current_step(s, ({p}_real)in[2u * k], ({p}_real)in[2u * k + 1u]);
         status[k] = s->status;
+    }}
+}}
+
+/* as sil_ctrl_run, and the held i_ref of each step (A) */
+void sil_ctrl_run_i_ref({p}_ctrl_instance *s, const double *in, double *out, double *i_ref, unsigned int *status, size_t n)
+{{
+    size_t k;
+    for (k = 0u; k < n; ++k) {{
+        out[k] = (double){p}_ctrl_step(s, ({p}_real)in[3u * k], ({p}_real)in[3u * k + 1u],
+                                       ({p}_real)in[3u * k + 2u]);
+        i_ref[k] = (double)s->i_ref;
+        status[k] = s->upper.status | (s->current.status << 8);
     }}
 }}
 
@@ -314,6 +334,13 @@ class SilLibrary:
             f.argtypes, f.restype = [vp], ctypes.c_uint
         lib.sil_current_sigma.argtypes, lib.sil_current_sigma.restype = [vp], ctypes.c_double
         lib.sil_upper_state.argtypes, lib.sil_upper_state.restype = [vp, _dp], None
+        lib.sil_upper_set_state.argtypes, lib.sil_upper_set_state.restype = [vp, _dp], None
+        lib.sil_ctrl_run_i_ref.argtypes = [vp, _dp, _dp, _dp, _up, ctypes.c_size_t]
+        lib.sil_ctrl_run_i_ref.restype = None
+        f = getattr(lib, f"{prefix}_upper_applied")
+        f.argtypes, f.restype = [vp, R], None
+        self.u_max = None   # set by load(): the supply limit as the C clamps to it (V)
+        self.anti_windup = None  # set by load(): the emitted UpperAntiWindup
 
     def upper(self) -> "SilUpper":
         return SilUpper(self)
@@ -370,6 +397,38 @@ class SilUpper(_Block):
     def step(self, y) -> float:
         return float(self._step(self._p, float(y[0]), float(y[1])))
 
+    # False: the simulator does not report supply saturation to this block (as the CAN ECU node,
+    # whose upper step conditions on its own i_ref limit only)
+    report_applied = True
+
+    def applied(self, i_applied: float) -> None:
+        """``<prefix>_upper_applied``: the current actually applied in the last period (A)."""
+        if self.report_applied:
+            getattr(self.L.lib, f"{self.L.prefix}_upper_applied")(self._p, float(i_applied))
+
+    @property
+    def c_applied(self) -> int | None:
+        """Address of ``<prefix>_upper_applied`` (the simulator's C engine calls it after a
+        supply-saturated upper period, as ``<prefix>_ctrl_step`` does); None when not reported."""
+        if not self.report_applied:
+            return None
+        return ctypes.cast(getattr(self.L.lib, f"{self.L.prefix}_upper_applied"), ctypes.c_void_p).value
+
+    @property
+    def c_state(self) -> tuple[int, int]:
+        """(address of the shim's ``sil_upper_state``, number of states): lets the simulator's C
+        engine record max |xi| of the generated controller."""
+        return ctypes.cast(self.L.lib.sil_upper_state, ctypes.c_void_p).value, self.L.nk
+
+    @property
+    def anti_windup(self):
+        """The emitted design's conditioning (guaranteed state bound), if known."""
+        return self.L.anti_windup
+
+    def set_state(self, xi) -> None:
+        buf = np.ascontiguousarray(xi, float).reshape(self.L.nk)
+        self.L.lib.sil_upper_set_state(self._p, _ptr(buf, _dp))
+
     @property
     def status(self) -> int:
         return int(self.L.lib.sil_upper_status(self._p))
@@ -393,6 +452,9 @@ class SilLower(_Block):
     def __init__(self, L: SilLibrary):
         super().__init__(L)
         self.ts = L.ts_lower
+        # the supply limit as the C clamps to it: the simulator's C engine reads |U| >= u_max as
+        # "the current loop was supply-limited" (for the upper layer's anti-windup)
+        self.u_max = L.u_max if L.u_max is not None else float("inf")
 
     def step(self, i_ref: float, i_meas: float) -> float:
         return float(self._step(self._p, float(i_ref), float(i_meas)))
@@ -424,6 +486,15 @@ class SilTwoLayer(_Block):
     def step(self, y, i_meas: float) -> float:
         return float(self._step(self._p, float(y[0]), float(y[1]), float(i_meas)))
 
+    def run_i_ref(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`run`, with the held current reference of each step: (U, i_ref, status)."""
+        x = np.ascontiguousarray(inputs, float).reshape(-1, 3)
+        out, iref = np.empty(x.shape[0]), np.empty(x.shape[0])
+        st = np.empty(x.shape[0], dtype=np.uintc)
+        self.L.lib.sil_ctrl_run_i_ref(self._p, _ptr(x, _dp), _ptr(out, _dp), _ptr(iref, _dp),
+                                      _ptr(st, _up), x.shape[0])
+        return out, iref, st.astype(int)
+
 
 def load(emission, compiler: str = "gcc", *, opt: str = "-O2") -> SilLibrary:
     """Compile (cached) and load a float/double :class:`~codegen.emit.Emission`."""
@@ -431,7 +502,11 @@ def load(emission, compiler: str = "gcc", *, opt: str = "-O2") -> SilLibrary:
         raise SilError(f"SIL ctypes wrappers handle float/double, not {emission.precision}")
     path = compile_library(emission.files, compiler, opt=opt)
     dd = emission.discrete
-    return SilLibrary(path, emission.prefix, emission.precision, dd.ts_upper, dd.ts_lower, dd.nk)
+    lib = SilLibrary(path, emission.prefix, emission.precision, dd.ts_upper, dd.ts_lower, dd.nk)
+    u_max = float(dd.current_loop.u_max)
+    lib.u_max = float(np.float32(u_max)) if emission.precision == "float" else u_max
+    lib.anti_windup = dd.anti_windup
+    return lib
 
 
 def current_loop_float_bound(cl, i_ref, i_meas, sigma, unit_roundoff: float = 2.0 ** -24) -> np.ndarray:

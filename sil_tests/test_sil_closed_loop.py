@@ -135,11 +135,20 @@ def test_fast_path_equals_generic_python_loop(scheme, precision, road_kind):
     up.reset()
     lo.reset()
     i_ref, U, hold = np.empty(n), np.empty(n), 0.0
+    applied = getattr(up, "applied", None)
+    limited, i_last = False, 0.0
     for k in range(n):
         if k % ratio == 0:
+            # the schedule of codegen.simulate (anti-windup, docs/design-notes.md#upper-anti-windup):
+            # after a supply-limited period the upper block is told the period's last current
+            if limited and applied is not None:
+                applied(i_last)
+            limited = False
             hold = up.step(x_k[k, :2])
         i_ref[k] = hold
         U[k] = lo.step(hold, x_k[k, 4])
+        limited = limited or bool(int(getattr(lo, "status", 0)) & 4)
+        i_last = x_k[k, 4]
     assert np.array_equal(fast.lower_i_meas, x_k[:, 4])
     assert np.array_equal(fast.lower_i_ref, i_ref), np.max(np.abs(fast.lower_i_ref - i_ref))
     assert np.array_equal(fast.lower_u, U), np.max(np.abs(fast.lower_u - U))

@@ -217,7 +217,11 @@ def run(args: argparse.Namespace) -> int:
     check_finite(res)
     with run.phase("metrics"):
         m = metrics(res, prm)
-    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m}
+    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m,
+         # the upper controller's state (anti-windup: docs/design-notes.md#upper-anti-windup);
+         # None where no discrete controller state exists (passive, --upper continuous)
+         "max_abs_controller_state": res.max_abs_controller_state,
+         "controller_state_bound": res.controller_state_bound}
     if not passive and args.road == "iso8608":  # beside the measured fraction: the linear prediction
         m.update(_predicted_voltage(prm, args, design, mode))
     if args.csv:
