@@ -486,9 +486,9 @@ class UpperReference:
     0 A and keep the state; otherwise i = (Cd xi + Dd y) / phi (A), xi <- Ad xi + Bd y, and when
     |i| > i_max (status SATURATED) i_ref = +/- i_max and the anti-windup correction
     xi <- xi + (phi L) (i_ref - i) (docs/design-notes.md#upper-anti-windup; only then, so an
-    unsaturated step is the plain update). If a state is then non-finite or beyond
-    :func:`codegen.antiwindup.state_limit` (status OVERFLOW) the state is reset to zero and 0 A
-    returned. ``applied(i_applied)``: the current actually applied during the last upper period
+    unsaturated step is the plain update). If i is non-finite (a non-finite state), or on a limited
+    step a state is non-finite or beyond :func:`codegen.antiwindup.state_limit` (status OVERFLOW),
+    the state is reset to zero and 0 A returned. ``applied(i_applied)``: the current actually applied during the last upper period
     (the current loop was supply-limited): xi <- xi + (phi L) (clamp(i_applied) - i_ref_last).
     ``status`` holds the bits of the last step, ``faults`` their OR since the last reset.
     """
@@ -518,11 +518,15 @@ class UpperReference:
         if not bad and self.limit is not None:
             bad = bool(np.any(np.abs(self.xi) > self.limit))
         if bad:
-            self.xi = np.zeros(self.dd.nk)
-            self.status |= STATUS_OVERFLOW
-            self.faults |= STATUS_OVERFLOW
-            self.i_last = 0.0
+            self._overflow()
         return bad
+
+    def _overflow(self) -> None:
+        """State reset to zero, status OVERFLOW."""
+        self.xi = np.zeros(self.dd.nk)
+        self.status |= STATUS_OVERFLOW
+        self.faults |= STATUS_OVERFLOW
+        self.i_last = 0.0
 
     def applied(self, i_applied: float) -> None:
         i_applied = float(i_applied)
@@ -555,6 +559,12 @@ class UpperReference:
         self.force = u
         i = u / self.dd.phi
         imax = self.dd.i_max
+        if not math.isfinite(i):
+            # a non-finite state reached the output (as in the C, whose one test on the bits of
+            # i_ref catches it; numpy also multiplies the zero entries of Cd, so a non-finite
+            # state is caught here at the same step as in the C or earlier)
+            self._overflow()
+            return 0.0
         if i > imax or i < -imax:
             lim = imax if i > 0 else -imax
             if self.law is not None:
@@ -562,8 +572,9 @@ class UpperReference:
             i = lim
             self.status = STATUS_SATURATED
             self.faults |= STATUS_SATURATED
-        if self._guard():
-            return 0.0
+            # limited steps test every state (non-finite, or beyond its limit)
+            if self._guard():
+                return 0.0
         self.i_last = i
         return i
 

@@ -140,6 +140,45 @@ def _real_pole_pairs(Ad: np.ndarray) -> dict[int, int]:
     return pairs
 
 
+def _nonfinite_detection_delay(computed: list[list[bool]], in_output: list[bool]) -> int | None:
+    """Steps until a non-finite state value reaches the output of the generated upper step, at
+    most (docs/design-notes.md#upper-anti-windup), or None when some state never reaches it.
+
+    A NaN or Inf operand makes every sum and product it enters non-finite (NaN x c = NaN,
+    Inf x c = +/-Inf for c != 0, NaN + a = NaN, Inf + a = Inf or NaN, 0 x Inf = NaN), and only
+    the products the C computes count: ``computed[i][j]`` is true when the update of x_i
+    multiplies x_j (a non-zero AD entry, or a zero coupling kept for SIMD), ``in_output[j]`` when
+    the output multiplies x_j. A non-finite x_j at the start of a step makes the output of that
+    step non-finite when ``in_output[j]`` (delay 0), else every x_i with ``computed[i][j]``
+    non-finite at the next step: the delay is the shortest path from j to an output state in
+    that graph (breadth-first search), maximised over j.
+
+    Parameters
+    ----------
+    computed : (nk, nk) booleans, row i = state update i, column j = state x_j
+    in_output : (nk,) booleans
+
+    Returns
+    -------
+    int or None : the largest delay over the states (steps), None if a state has no path
+    """
+    nk = len(in_output)
+    dist = [0 if in_output[j] else None for j in range(nk)]
+    frontier = [j for j in range(nk) if in_output[j]]
+    step = 0
+    while frontier:
+        step += 1
+        nxt = []
+        for j in range(nk):
+            if dist[j] is None and any(computed[i][j] for i in frontier):
+                dist[j] = step
+                nxt.append(j)
+        frontier = nxt
+    if any(d is None for d in dist):
+        return None
+    return max(dist, default=0)
+
+
 def _round(x: float, digits: int = 10) -> float:
     return float(f"{float(x):.{digits - 1}e}") + 0.0
 
@@ -172,6 +211,9 @@ def float_context(dd, precision: str, target: str) -> dict:
         # stay live to the end of every chain, which saves register copies on the M4F
         terms = a_terms + terms if use_fma else terms + a_terms
         state_exprs.append(combine(terms).replace("ZERO", zero))
+    detect_delay = _nonfinite_detection_delay(
+        [[Ad[i, j] != 0.0 or j == partner.get(i) for j in range(nk)] for i in range(nk)],
+        [Cd[0, j] != 0.0 for j in range(nk)])
     cl = dd.current_loop
     ver = dd.verification
     aw = dd.anti_windup
@@ -215,7 +257,8 @@ def float_context(dd, precision: str, target: str) -> dict:
                "L": law.tolist(), "radius": f"{aw.radius:g}" if aw is not None else "",
                "max_abs_pole": f"{aw.max_abs_pole_saturated:.6g}" if aw is not None else "",
                "limits": None if limits is None else [lit(v) for v in limits],
-               "limit_bits": None if limits is None else [bits["of"](v) for v in limits]},
+               "limit_bits": None if limits is None else [bits["of"](v) for v in limits],
+               "detect_delay": detect_delay},
     }
 
 

@@ -86,25 +86,62 @@ def test_hinf_class_e_in_fixed32_sil_is_finite():
 
 @pytest.mark.parametrize("precision", ["float", "double"])
 def test_non_finite_or_out_of_range_state_sets_overflow_returns_0_and_resets(precision):
+    """docs/design-notes.md#upper-anti-windup: a non-finite state is caught at the first step whose
+    output uses it (that output is non-finite itself); a state that no output uses yet is caught
+    when it reaches the output through the products the C computes (here, independently: the
+    non-zero pattern of AD and CD); an out-of-range finite state at the first limited step. Every
+    output before is finite and within +-I_MAX; the caught step gives 0 A, OVERFLOW, state zero."""
     prm = P.load(None)
     em = build(prm, "S1", precision=precision)
     L = sil.load(em)
     up = L.upper()
-    nk = em.discrete.nk
-    limit = 2.0 * np.asarray(em.discrete.anti_windup.state_bound)
-    for bad in (np.full(nk, np.nan), np.r_[np.inf, np.zeros(nk - 1)], np.r_[np.zeros(nk - 1), 3.0 * limit[-1]]):
+    dd = em.discrete
+    nk = dd.nk
+    limit = 2.0 * np.asarray(dd.anti_windup.state_bound)
+    in_out = np.asarray(dd.Cd, float)[0] != 0.0
+    reach = np.asarray(dd.Ad, float).T != 0.0          # reach[j, i]: x_j enters the update of x_i
+    assert not in_out.all()                             # S1 has states the output does not use
+
+    def delay(j):
+        seen = np.zeros(nk, bool)
+        seen[j] = True
+        for k in range(nk):
+            if np.any(seen & in_out):
+                return k
+            seen = seen | np.any(reach[seen], axis=0)
+        raise AssertionError(f"state {j} never reaches the output")
+
+    def caught_after(bad, y=(0.01, 0.1), n=20):
         up.reset()
-        up.step([0.01, 0.1])
+        up.step(list(y))
         assert up.status == 0
         up.set_state(bad)
-        i = up.step([0.01, 0.1])
-        assert i == 0.0
-        assert up.status & OVERFLOW and up.faults & OVERFLOW
-        assert np.array_equal(up.xi, np.zeros(nk))
-        # the next step runs normally again from the reset state
-        up.step([0.01, 0.1])
-        assert up.status == 0 and np.all(np.isfinite(up.xi))
-    # the Python reference does the same
+        for k in range(n):
+            i = up.step(list(y))
+            if up.status & OVERFLOW:
+                assert i == 0.0 and up.faults & OVERFLOW
+                assert np.array_equal(up.xi, np.zeros(nk))
+                # the next step runs normally again from the reset state
+                up.step(list(y))
+                assert up.status == 0 and np.all(np.isfinite(up.xi))
+                return k
+            assert math.isfinite(i) and abs(i) <= dd.i_max
+        raise AssertionError(f"state {bad} not caught in {n} steps")
+
+    assert caught_after(np.full(nk, np.nan)) == 0
+    for j in range(nk):
+        for v in (np.nan, np.inf, -np.inf):
+            bad = np.zeros(nk)
+            bad[j] = v
+            assert caught_after(bad) == delay(j), (j, v)
+    assert max(delay(j) for j in range(nk)) == 1
+    # an out-of-range finite state in a state the output does not use: its first limited step
+    j = int(np.flatnonzero(~in_out)[-1])
+    bad = np.zeros(nk)
+    bad[j] = 3.0 * limit[j]
+    k = caught_after(bad)
+    assert 1 <= k <= 5
+    # the Python reference does the same for a state every output uses
     ref = em.discrete.upper_reference()
     ref.xi = np.full(nk, np.nan)
     assert ref.step([0.01, 0.1]) == 0.0 and ref.status & OVERFLOW and not np.any(ref.xi)

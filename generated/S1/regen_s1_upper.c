@@ -41,12 +41,19 @@
  * current the caller reports with regen_s1_upper_applied (supply-limited current loop). The
  * correction is added only when something was limited: an unsaturated step is the plain update.
  *
- * Scaling and overflow behaviour: every state is checked after the update (integer tests of its
- * bits); a non-finite state, or one beyond twice its guaranteed bound, sets status OVERFLOW and
- * faults, resets the state to zero (the controller's rest state) and returns the safe 0 A.
+ * Scaling and overflow behaviour (docs/design-notes.md#upper-anti-windup): a non-finite state sets
+ * status OVERFLOW and faults, resets the state to zero (the controller's rest state) and returns
+ * the safe 0 A. NaN and Inf propagate through every product and sum the step computes, so the
+ * output of a step that uses a non-finite state is non-finite itself: one integer test of the
+ * bits of i_ref catches it (no output is ever computed from one and let through), and a
+ * non-finite state reaches the output at most 1 step(s) after it appears (checked at
+ * generation on the products the step computes).
+ * Every limited step (and every correction by regen_s1_upper_applied) tests each state's bits
+ * against twice its guaranteed bound; beyond it: OVERFLOW, as above.
  */
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
+#define I_MAX_BITS   0x4131C71Cu  /* the bits of I_MAX */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
 #define VEL_RANGE_BITS    0x40A00000u  /* 5.0f m/s: plausibility limit of the body velocity */
 
@@ -70,8 +77,30 @@ static uint32_t regen_s1_upper_magnitude_bits(regen_s1_real x)
     return r.bits & 0x7FFFFFFFu;
 }
 
+/* The bits shifted up one place: the sign drops out, so (bits << 1) compares like the magnitude
+ * bits (against a limit shifted the same way), and the compiler folds the shift into the
+ * comparison (one instruction less per test on the M4F). */
+static uint32_t regen_s1_upper_shifted_bits(regen_s1_real x)
+{
+    regen_s1_upper_real_bits r;
+    r.value = x;
+    return r.bits << 1u;
+}
+
 /* A^-1 (state units per A of limited current): phi L of the observer-form anti-windup */
 static const regen_s1_real REGEN_S1_LAW[4] = { -0.0464255437f, 0.0294584259f, 1.40837789f, 0.37919879f };
+
+/* A non-finite or out-of-range state: reset to zero, the controller's rest state (status OVERFLOW) */
+static void regen_s1_upper_overflow(regen_s1_upper_instance *s)
+{
+    unsigned int i;
+    for (i = 0u; i < REGEN_S1_UPPER_NSTATES; ++i) {
+        s->xi[i] = 0.0f;
+    }
+    s->status |= REGEN_S1_STATUS_OVERFLOW;
+    s->faults |= REGEN_S1_STATUS_OVERFLOW;
+    s->i_ref = 0.0f;
+}
 
 /* Check the state after an update: a non-finite or out-of-range state is reset to zero
  * (status OVERFLOW); returns 1 when it was. */
@@ -87,14 +116,39 @@ static unsigned int regen_s1_upper_guard(regen_s1_upper_instance *s)
         }
     }
     if (bad != 0u) {
-        for (i = 0u; i < REGEN_S1_UPPER_NSTATES; ++i) {
-            s->xi[i] = 0.0f;
-        }
-        s->status |= REGEN_S1_STATUS_OVERFLOW;
-        s->faults |= REGEN_S1_STATUS_OVERFLOW;
-        s->i_ref = 0.0f;
+        regen_s1_upper_overflow(s);
     }
     return bad;
+}
+
+/* The rare path of the step (its output beyond I_MAX, or NaN/Inf), not inlined: the common path
+ * then needs no stack frame. A non-finite output: OVERFLOW, state reset, 0 A. Otherwise i_ref
+ * is limited to +/- I_MAX, the anti-windup correction added and every state tested. Returns the
+ * output (A) and stores it as the held i_ref. */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
+static regen_s1_real regen_s1_upper_limited(regen_s1_upper_instance *s, regen_s1_real i_unlimited)
+{
+    regen_s1_real i_ref = 0.0f;
+    if (regen_s1_upper_magnitude_bits(i_unlimited) >= EXPONENT_ONES) {
+        regen_s1_upper_overflow(s);
+    } else {
+        const regen_s1_real i_lim = (i_unlimited > 0.0f) ? I_MAX : -I_MAX;
+        const regen_s1_real du = i_lim - i_unlimited;  /* A: exact, non-zero only when limited */
+        s->xi[0] += REGEN_S1_LAW[0] * du;
+        s->xi[1] += REGEN_S1_LAW[1] * du;
+        s->xi[2] += REGEN_S1_LAW[2] * du;
+        s->xi[3] += REGEN_S1_LAW[3] * du;
+        s->status = REGEN_S1_STATUS_SATURATED;
+        s->faults |= REGEN_S1_STATUS_SATURATED;
+        s->i_ref = i_lim;
+        /* limited steps test every state against its plausibility limit */
+        if (regen_s1_upper_guard(s) == 0u) {
+            i_ref = i_lim;
+        }
+    }
+    return i_ref;
 }
 
 void regen_s1_upper_init(regen_s1_upper_instance *s)
@@ -160,14 +214,14 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
     const regen_s1_real x1 = s->xi[1];
     const regen_s1_real x2 = s->xi[2];
     const regen_s1_real x3 = s->xi[3];
-    const uint32_t stroke_mag = regen_s1_upper_magnitude_bits(stroke);
-    const uint32_t velocity_mag = regen_s1_upper_magnitude_bits(body_velocity);
+    const uint32_t stroke_sh = regen_s1_upper_shifted_bits(stroke);
+    const uint32_t velocity_sh = regen_s1_upper_shifted_bits(body_velocity);
     regen_s1_real i_ref;
 
     /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
      * was and the output is the safe 0 A. */
-    if ((stroke_mag > STROKE_RANGE_BITS) || (velocity_mag > VEL_RANGE_BITS)) {
-        if ((stroke_mag >= EXPONENT_ONES) || (velocity_mag >= EXPONENT_ONES)) {
+    if ((stroke_sh > (STROKE_RANGE_BITS << 1u)) || (velocity_sh > (VEL_RANGE_BITS << 1u))) {
+        if ((stroke_sh >= (EXPONENT_ONES << 1u)) || (velocity_sh >= (EXPONENT_ONES << 1u))) {
             s->status = REGEN_S1_STATUS_NONFINITE;
         } else {
             s->status = REGEN_S1_STATUS_RANGE;
@@ -183,21 +237,13 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
         s->xi[3] = (BD[3][0] * stroke) + (BD[3][1] * body_velocity) + (AD[3][2] * x2) + (AD[3][3] * x3);
 
         s->status = 0u;
-        /* one comparison of the magnitude on the common (unsaturated) path */
-        if (fabsf(i_ref) > I_MAX) {
-            const regen_s1_real i_lim = (i_ref > 0.0f) ? I_MAX : -I_MAX;
-            const regen_s1_real du = i_lim - i_ref;  /* A: exact, non-zero only when limited */
-            s->xi[0] += REGEN_S1_LAW[0] * du;
-            s->xi[1] += REGEN_S1_LAW[1] * du;
-            s->xi[2] += REGEN_S1_LAW[2] * du;
-            s->xi[3] += REGEN_S1_LAW[3] * du;
-            i_ref = i_lim;
-            s->status = REGEN_S1_STATUS_SATURATED;
-            s->faults |= REGEN_S1_STATUS_SATURATED;
+        /* one integer test of the magnitude bits on the common (unsaturated) path: beyond it,
+         * i_ref is limited, or NaN/Inf (a non-finite state reached the output) */
+        if (regen_s1_upper_shifted_bits(i_ref) > (I_MAX_BITS << 1u)) {
+            i_ref = regen_s1_upper_limited(s, i_ref);
         }
-        s->i_ref = i_ref;
-        if (regen_s1_upper_guard(s) != 0u) {
-            i_ref = 0.0f;
+        else {
+            s->i_ref = i_ref;
         }
     }
     return i_ref;
