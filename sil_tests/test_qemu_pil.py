@@ -78,16 +78,15 @@ def _state_bytes(precision: str, target: str) -> int:
 
 @pytest.mark.parametrize("precision", fc.PRECISIONS)
 def test_m0_fixed_size_state_and_stack(precision):
-    """Both loops on the M0 in <= 2.5 KiB of text and <= 128 B of state; worst-case stack recorded.
+    """Both loops on the M0 in <= 2 KiB of text and <= 128 B of state; worst-case stack recorded.
 
-    (2 KiB before the upper layer's anti-windup: its rows, the saturated-step difference and
-    <prefix>_upper_applied add ~0.25 KiB of 64-bit arithmetic to fixed32 on the M0, which has no
-    64-bit multiply.)"""
+    (The anti-windup rows of fixed32 keep only their products 64-bit on the M0, which has no
+    64-bit multiply: docs/design-notes.md#upper-anti-windup.)"""
     img = fc.image(precision, "cortex-m0")
     prefix = fp.prefix_for(precision, "S1")
     sizes = build.object_sizes([img.objects[f"{prefix}.c"]])
     assert sizes["data"] == 0 and sizes["bss"] == 0          # no global mutable state
-    assert sizes["text"] <= 2560, sizes
+    assert sizes["text"] <= 2048, sizes
     assert _state_bytes(precision, "cortex-m0") <= 128
     st = build.stack_usage(img, [f"{prefix}_upper_step", f"{prefix}_current_step"])
     for fn, s in st.items():

@@ -22,6 +22,39 @@ def prefix_for(precision: str, scheme: str) -> str:
     return f"regen_{scheme.lower()}_{'fx16' if precision == 'fixed16' else 'fx32'}"
 
 
+def _aw_narrow(plan: FixedPlan) -> bool:
+    """fixed32 anti-windup rows in 32-bit arithmetic after the product (code size on the M0):
+    every row narrow, one shift sh, and round_shift(c du, sh) within int32 for every coefficient c
+    and every du of the word (|du| <= 2^31), so that only the product is 64-bit and the sum with the
+    state is a 32-bit saturating add -- the same integers as the int64 sum and clamp."""
+    if plan.word != 32 or not plan.aw_rows:
+        return False
+    sh = plan.aw_rows[0][1].shift
+    if sh <= 0 or any(r.wide or r.shift != sh or plan.slots[i][0] != "xi" for i, r in plan.aw_rows):
+        return False
+    cmax = max(abs(r.terms[0][0]) for _, r in plan.aw_rows)
+    return ((cmax << 31) + (1 << (sh - 1))) >> sh <= (1 << 31) - 1
+
+
+def _applied_narrow(plan: FixedPlan) -> bool:
+    """fixed32 ``upper_applied`` in 32-bit arithmetic: with e_ref_mul = 1, e_meas_mul = 2^sa (sa >=
+    1) and no rounding of the new i_ref, round_shift(im 2^sa - i_last, sa) = im + ((2^(sa-1) -
+    i_last) >> sa) exactly (im 2^sa is a multiple of 2^sa), the bracket and the sum fit int32 for
+    |im| <= aw_i_max_meas_q, |i_last| <= i_max_q (then the word clamp never acts), and
+    im 2^sa fits int32; the new i_ref clamp(im 2^sa, +-i_max_q) needs a clamp only at the ends
+    |im| = aw_i_max_meas_q when (aw_i_max_meas_q - 1) 2^sa <= i_max_q: the same integers as the
+    int64 expression of the bit-true model."""
+    if plan.word != 32 or not plan.aw_rows:
+        return False
+    sa = plan.aw_applied_shift
+    if sa < 1 or plan.e_ref_mul != 1 or plan.e_meas_mul != 1 << sa or plan.aw_iref_shift != 0:
+        return False
+    lim = (1 << 31) - 1
+    bracket = plan.i_max_q + (1 << (sa - 1))
+    return (bracket <= lim and plan.aw_i_max_meas_q + (bracket >> sa) + 1 <= lim
+            and plan.aw_i_max_meas_q << sa <= lim and (plan.aw_i_max_meas_q - 1) << sa <= plan.i_max_q)
+
+
 def _row_kinds(plan: FixedPlan) -> dict:
     """Which accumulators and instance arrays the upper step needs (declared only when used)."""
     rows = tuple(plan.upper_state_rows)
@@ -38,6 +71,10 @@ def _row_kinds(plan: FixedPlan) -> dict:
             # the anti-windup rows as a loop over arrays: every row narrow, in xi, with a shift
             "aw_loop": bool(plan.aw_rows) and all(not r.wide and r.shift == plan.aw_rows[0][1].shift > 0
                                                   and slot[i][0] == "xi" for i, r in plan.aw_rows),
+            "aw_narrow": _aw_narrow(plan),
+            "applied_narrow": _applied_narrow(plan),
+            # the anti-windup rows are x0 .. x{nk-1} in order: the loop indexes xi directly
+            "aw_identity": [plan.slots[i] for i, _ in plan.aw_rows] == [("xi", k) for k in range(plan.nk)],
             "er_names": [f"x{i}" for i in plan.er_slots],
             "levels": "; ".join(",".join(f"x{i}" for i in b) + " " + L
                                 for b, L in zip(plan.blocks, plan.block_levels))}
