@@ -160,3 +160,41 @@ def test_unsaturated_c_run_is_unchanged_by_the_conditioning():
     a, b = runs
     assert np.max(np.abs(a.lower_i_ref)) < 0.9 * P.load(None).i_max
     assert np.array_equal(a.lower_u, b.lower_u) and np.array_equal(a.states, b.states)
+
+
+@pytest.mark.parametrize("precision", ["fixed16", "fixed32"])
+def test_fixed_anti_windup_rows_and_applied_report_at_their_edges_match_the_bit_true_model(precision):
+    """The anti-windup rows and ``<prefix>_upper_applied`` of the integer C (fixed32: 32-bit forms
+    of the int64 expressions, docs/design-notes.md#upper-anti-windup) against the bit-true model
+    (exact Python integers), step by step: inputs at and near their limits (held saturation),
+    reports at +-(aw_i_max_meas_q - 1, aw_i_max_meas_q, + 1), the sensor limit and beyond."""
+    import ctypes
+    p = fc.plan(precision)
+    assert p.aw_rows
+    lib = fc.host_lib(precision)
+    buf = ctypes.create_string_buffer(lib.lib.sil_upper_size())
+    lib.lib.sil_upper_init(buf)
+    st = ctypes.c_uint(0)
+    model = fp.FixedUpper(p)
+    model.reset()
+    rng = np.random.default_rng(7)
+    q = p.aw_i_max_meas_q
+    edges = [q - 1, q, q + 1, p.i_meas_lim_q, p.i_meas_lim_q + 1, 0, 1, -1, q // 2]
+    wmax = (1 << (p.word - 1)) - 1
+    edges = [e for e in edges if -wmax <= e <= wmax]
+    reports = edges + [-e for e in edges]
+    n_sat = 0
+    for k in range(3000):
+        a = int(rng.integers(-p.stroke_lim_q, p.stroke_lim_q + 1))
+        b = int(rng.integers(-p.body_velocity_lim_q, p.body_velocity_lim_q + 1))
+        if k % 3 == 0:          # inputs at the limits: the output limited for several steps
+            a = p.stroke_lim_q if (k // 60) % 2 else -p.stroke_lim_q
+        i_c = lib.lib.sil_upper_step(buf, a, b, ctypes.byref(st))
+        i_m = model.step_int(a, b)
+        assert i_c == i_m and st.value == model.status, k
+        n_sat += bool(model.status & 4)
+        if k % 2 == 0:
+            r = reports[(k // 2) % len(reports)] if k % 4 == 0 else int(rng.integers(-q, q + 1))
+            lib.lib.sil_upper_applied(buf, r)
+            model.applied_int(r)
+    assert n_sat > 300          # the rows ran often

@@ -224,3 +224,18 @@ def test_config_section_is_validated(tmp_path):
         f.write_text(bad)
         with pytest.raises(ConfigError, match="anti_windup"):
             P.load(f)
+
+
+def test_nonfinite_detection_delay_follows_the_computed_products():
+    """docs/design-notes.md#upper-anti-windup: steps until a non-finite state reaches the output
+    of the generated float step, by hand on small patterns."""
+    from codegen.emit import _nonfinite_detection_delay as delay
+    T, F = True, False
+    # modal pair: x1 enters x0 (rotation), the output uses x0 only: one step
+    assert delay([[T, T], [T, T]], [T, F]) == 1
+    # chain x2 -> x1 -> x0 -> output: two steps for x2
+    assert delay([[T, T, F], [F, T, T], [F, F, T]], [T, F, F]) == 2
+    # every state in the output: caught at once
+    assert delay([[T, F], [F, T]], [T, T]) == 0
+    # x1 enters no update the output sees: never (the C then tests every state on every step)
+    assert delay([[T, F], [F, T]], [T, F]) is None
