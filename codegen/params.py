@@ -113,10 +113,42 @@ class PoleRegion:
 
 
 @dataclass(frozen=True)
+class Comfort:
+    """Weights and constraints of ``--mode comfort`` (codegen.synthesis.comfort,
+    docs/design-notes.md#comfort-energy-design). The design road is ``[road]`` (ISO 8608 class and
+    speed: road velocity white with that intensity); the objective is E[a_wk^2] (m^2/s^4) plus the
+    weighted terms below."""
+
+    stroke_weight: float = field(default=0.0, metadata=_num(
+        0.0, 1e3, "m/s^2", doc="weight on the RMS stroke: adds (stroke_weight x stroke / hmax)^2"))
+    force_weight: float = field(default=0.0, metadata=_num(
+        0.0, 1e3, "m/s^2", doc="weight on the RMS force: adds (force_weight x u / umax)^2"))
+    energy_weight: float = field(default=0.0, metadata=_num(
+        0.0, 1e3, "m^2/s^4/W", doc="weight on the power not recovered, ku q / 2 - P_regen (W): "
+                                   "trades comfort for recovered power"))
+    min_power_w: float | None = field(default=None, metadata=_optnum(
+        -1e4, 1e4, "W", doc="constraint: average recovered power on the design road >= this "
+                            "(guaranteed by the LMIs for the ideal current loop); unset: none"))
+    voltage_rms_max: float | None = field(default=22.0, metadata=_optnum(
+        0.1, 1e4, "V", doc="constraint: RMS winding voltage (ideal current loop) <= this; 22 V with the "
+                           "48 V supply is a Gaussian saturation fraction of 2.9 %; unset: none"))
+    peak_constraints: bool = field(default=False, metadata=_bool(
+        "per-channel energy-to-peak constraints |z4_i| <= 1 at design.rho (the rigorous form)"))
+    hinf_bound: float | None = field(default=None, metadata=_optnum(
+        1e-3, 1e6, "-", doc="optional H-infinity bound on the scheme's performance output"))
+    wk_design_order: int = field(default=4, metadata=_int(
+        4, 8, doc="states of the W_k approximation used in the design: 4 (a-v transition and upward "
+                  "step), 6 (+ 0.4 Hz high-pass) or 8 (full); the verification always uses 8"))
+    reduced_order: int = field(default=0, metadata=_int(
+        0, 64, doc="balanced truncation of the controller to this many states (0: no reduction); "
+                   "the reduced closed loop is verified again"))
+
+
+@dataclass(frozen=True)
 class DesignSettings:
     """Settings of the upper-layer LMI synthesis."""
 
-    mode: str = field(default="paper", metadata=_choice("paper", "rigorous", "hinf", "printed"))
+    mode: str = field(default="paper", metadata=_choice("paper", "rigorous", "hinf", "printed", "comfort"))
     rho: float | None = field(default=None, metadata=_optnum(
         1e-9, 1e3, "m^2/s", doc="road energy int(w^2 dt); default: the bump's"))
     peak_form: str = field(default="per-channel", metadata=_choice("per-channel", "lumped"))
@@ -129,6 +161,7 @@ class DesignSettings:
         0.1, 1.0, "-", lo_open=False, doc="fraction of rho_max used by --design-envelope"))
     hinf_tolerance: float = field(default=1e-3, metadata=_num(0.0, 0.1, "-"))
     pole_region: PoleRegion = field(default_factory=PoleRegion)
+    comfort: Comfort = field(default_factory=Comfort)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from .lmi import LmiSolution, ScaledPlant, scale_plant, scaling_for, solve_desig
 from .recover import StateSpace, recover
 from .verify import Verification, verify
 
-MODES = ("paper", "rigorous", "hinf", "printed")
+MODES = ("paper", "rigorous", "hinf", "printed", "comfort")
 
 MODE_GUARANTEES = {
     "paper": ("heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w block of the bounded-real LMI and the lumped "
@@ -30,6 +30,10 @@ MODE_GUARANTEES = {
                  "(energy-to-peak bound sharing the Lyapunov matrix with the H-infinity bound)"),
     "hinf": "H-infinity performance only; no constraint is considered or guaranteed",
     "printed": "the LMIs exactly as printed (eq. 8, 11a): demands ||T_z4||_g < 1",
+    "comfort": ("H2 design for ISO 2631-1 W_k comfort on the [road] ISO 8608 road (white road velocity), "
+                "weighted stroke/force/unrecovered-power terms; RMS voltage and recovered power constraints "
+                "hold for the ideal current loop on that road (docs/design-notes.md#comfort-energy-design); "
+                "bump constraints are guaranteed only with design.comfort.peak_constraints at design.rho"),
 }
 
 
@@ -67,6 +71,7 @@ class Design:
     split_condition: float
     envelope: Envelope | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    extra: dict = field(default_factory=dict)  # mode-specific results (comfort: predictions, orders)
 
     @property
     def plant(self) -> Plant:
@@ -99,6 +104,7 @@ class Design:
         }
         if self.envelope is not None:
             d["envelope"] = self.envelope.as_dict()
+        d.update(self.extra)
         return d
 
 
@@ -146,6 +152,11 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
     mode = mode or params.design.mode
     if mode not in MODES:
         raise ConfigError("--mode", mode, "allowed one of " + ", ".join(MODES))
+    if mode == "comfort":
+        if design_envelope:
+            raise ConfigError("--design-envelope", True, "allowed only with --mode rigorous")
+        from .comfort import synthesize_comfort
+        return synthesize_comfort(params, scheme)
     ds = params.design
     p = plant(params, scheme)
     sp: ScaledPlant = scale_plant(p, scaling_for(params))

@@ -1,0 +1,506 @@
+"""Comfort mode: an H2 (RMS) design for ISO 2631-1 W_k ride comfort on an ISO 8608 road, with the
+recovered power in the design (docs/design-notes.md#comfort-energy-design).
+
+Augmented plant (design model)
+------------------------------
+States xa = [x (4, the quarter car of :mod:`codegen.plant`), u (N), xw (W_k design filter)], control
+input nu (N/s) with u' = -a_u u + nu (:data:`INPUT_LEAK`, a leaky integrator at the plant input,
+so the emitted controller has no pure integrator to wind up while the force is clipped), so that the winding voltage with an ideal
+current loop, U = phi v + (R / phi) u + (L / phi) du/dt (:func:`codegen.plant.voltage_output`), is an
+output affine in the LMI variables. The road velocity is white at constant speed with intensity
+q = S_w / 2 (m^2/s), S_w = (2 pi n0)^2 Gd(n0) V the one-sided PSD of ISO 8608 (:mod:`codegen.road`);
+the disturbance input of the design model is unit-intensity white noise scaled by sqrt(q). The
+measurement is y = [stroke, body velocity], as in every other mode.
+
+H2 channels (each a generalized-H2 output LMI sharing X, Y with the covariance LMI
+:meth:`codegen.synthesis.lmi._Problem.stability`):
+
+- comfort: W_k(s) body acceleration (m/s^2), the design approximation of W_k (``wk_design_order``);
+- stroke: ``stroke_weight`` x stroke / hmax;
+- force: ``force_weight`` x u / umax;
+- loss: sqrt(``energy_weight``) x [sqrt(cs) v, sqrt(R) / phi u] (sqrt W): the *exact* power identity
+  P_regen = ku q / 2 - cs E[v^2] - (R / phi^2) E[u^2] (stationary, white road velocity) turns the
+  recovered power into a constant minus a positive semidefinite quadratic form of the closed-loop
+  covariance, so minimising the loss channel maximises recovered power and a bound on it
+  (``min_power_w``) is a convex constraint;
+- voltage: U (V), constrained to E[U^2] <= ``voltage_rms_max``^2 (Gaussian: saturation fraction
+  2 (1 - Phi(U_max / voltage_rms_max))).
+
+Objective: E[a_wk^2] + E[stroke term^2] + E[force term^2] + energy_weight x (ku q / 2 - P_regen)
+(every term an upper bound from the LMIs, tight at the optimum). Optional: the per-channel
+generalized-H2 peak constraints at the design energy rho (the rigorous form, shared X, Y) and an
+H-infinity bound on the scheme's performance output.
+
+The controller recovered for the augmented plant (order n_a) gets the input integrator appended
+(order n_a + 1: y -> u, strictly proper), optionally reduced by balanced truncation
+(:func:`reduce_controller`), and is verified from its own closed loop with the *full* W_k (8
+states) by Lyapunov equations: W_k RMS, average recovered power with the physical sign (both from
+the power identity and directly from -E[u v] - R E[u^2] / phi^2, which must agree), voltage RMS,
+closed-loop poles, peak bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg as sla
+import scipy.signal as sig
+
+from ..energy import wk_analog
+from ..errors import ConfigError, InfeasibleDesign, VerificationError
+from ..params import Params
+from ..plant import plant, quarter_car, voltage_output
+from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
+from .recover import StateSpace, recover
+from .verify import closed_loop, gramian, hinf_norm
+
+WK_ORDERS = (4, 6, 8)
+INPUT_LEAK = 1.0  # rad/s: a_u of the input filter u' = -a_u u + nu, far below the 7 rad/s body mode
+
+
+# ---- road and W_k ---------------------------------------------------------------------------
+
+def road_intensity(params: Params) -> float:
+    """q (m^2/s): E[w(t) w(s)] = q delta(t - s) for the configured ISO 8608 road (``params.road``).
+
+    The one-sided PSD of the road velocity is S_w = (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz) and a white
+    noise of intensity q has one-sided PSD 2 q.
+    """
+    from ..road import ISO_N0, iso_gd0
+    r = params.road
+    V = r.speed_kmh / 3.6
+    return 0.5 * (2 * math.pi * ISO_N0) ** 2 * iso_gd0(r.iso_class) * V
+
+
+def wk_state_space(order: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of the W_k weighting: 8 = the full ISO 2631-1 filter (band limiting, a-v
+    transition, upward step); 6 = without the 100 Hz low-pass; 4 = without the band limiting.
+
+    Balanced realization (states of comparable size). D = 0 for every order (relative degree >= 1).
+    """
+    if order not in WK_ORDERS:
+        raise ConfigError("design.comfort.wk_design_order", order, "allowed one of 4, 6, 8")
+    z, p, k = wk_analog()
+    w1, w2 = 2 * math.pi * 0.4, 2 * math.pi * 100.0
+    p = list(p)
+    z = list(z)
+    if order <= 6:  # drop the 100 Hz pair; its DC gain 1 (k carried w2^2)
+        p = [pp for pp in p if abs(abs(pp) - w2) > 1e-6 * w2]
+        k = k / w2 ** 2
+    if order == 4:  # drop the 0.4 Hz high-pass: its two zeros at 0 and its pair of poles
+        p = [pp for pp in p if abs(abs(pp) - w1) > 1e-6 * w1]
+        zz = sorted(z, key=abs)
+        z = zz[2:]
+    A, B, C, D = sig.zpk2ss(np.array(z), np.array(p), k)
+    return _balance(A, B, C, D)
+
+
+def _balance(A, B, C, D):
+    Wc = gramian(A, B)
+    Wo = gramian(A.T, C.T)
+    Lc = np.linalg.cholesky(Wc + 1e-14 * np.eye(len(A)) * np.trace(Wc))
+    U, s, Vt = np.linalg.svd(Lc.T @ Wo @ Lc)
+    T = Lc @ U / s ** 0.25
+    Ti = np.linalg.inv(T)
+    return Ti @ A @ T, Ti @ B, C @ T, D
+
+
+def wk_approximation_error(order: int, f_lo: float = 0.5, f_hi: float = 80.0) -> float:
+    """Largest relative gain error |W_approx| / |W_k| - 1 over [f_lo, f_hi] Hz (log grid)."""
+    f = np.logspace(math.log10(f_lo), math.log10(f_hi), 400)
+    A, B, C, D = wk_state_space(order)
+    s = 2j * math.pi * f
+    ga = np.array([abs((C @ np.linalg.solve(si * np.eye(len(A)) - A, B) + D)[0, 0]) for si in s])
+    from ..energy import wk_gain
+    return float(np.max(np.abs(ga / wk_gain(f) - 1.0)))
+
+
+# ---- augmented plant ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Augmented:
+    """Design model in SI units: xa' = A xa + B1 w + B2 nu, y = Cy xa; H2 outputs z_k = Cz_k xa + Dz_k nu.
+
+    ``channels`` maps a channel name to (Cz, Dz); ``C2``/``D22`` are the constraint outputs z4
+    (stroke / hmax, tyre load / static load, u / umax). B1 is per unit-intensity white noise.
+    """
+
+    A: np.ndarray
+    B1: np.ndarray
+    B2: np.ndarray
+    Cy: np.ndarray
+    channels: dict
+    C2: np.ndarray
+    D22: np.ndarray
+    Chinf: np.ndarray
+    Dhinf: np.ndarray
+    n_wk: int
+
+
+def augmented_plant(params: Params, scheme: str, weights, wk_order: int) -> Augmented:
+    """The comfort design model (module docstring); ``weights`` is ``params.design.comfort``."""
+    Ac, B1c, B2c = quarter_car(params)
+    A_w, B_w, C_w, _ = wk_state_space(wk_order)
+    nw = A_w.shape[0]
+    n = 4 + 1 + nw
+    acc_row = np.concatenate([Ac[1], [B2c[1, 0]], np.zeros(nw)])  # ddxs = A[1] x + u / ms
+    A = np.zeros((n, n))
+    A[:4, :4] = Ac
+    A[:4, 4] = B2c[:, 0]
+    A[4, 4] = -INPUT_LEAK
+    A[5:, :] = np.outer(B_w[:, 0], acc_row)
+    A[5:, 5:] += A_w
+    q = road_intensity(params)
+    B1 = np.zeros((n, 1))
+    B1[:4, 0] = B1c[:, 0] * math.sqrt(q)
+    B2 = np.zeros((n, 1))
+    B2[4, 0] = 1.0
+    Cy = np.zeros((2, n))
+    Cy[0, 0] = Cy[1, 1] = 1.0
+    v_row = np.zeros(n)
+    v_row[1], v_row[3] = 1.0, -1.0
+    u_row = np.zeros(n)
+    u_row[4] = 1.0
+    m, veh, lim = params.motor, params.vehicle, params.limits
+    ch = {"comfort": (np.concatenate([np.zeros(5), C_w[0]])[None, :], np.zeros((1, 1)))}
+    if weights.stroke_weight > 0:
+        r = np.zeros(n)
+        r[0] = weights.stroke_weight / lim.hmax
+        ch["stroke"] = (r[None, :], np.zeros((1, 1)))
+    if weights.force_weight > 0:
+        ch["force"] = ((weights.force_weight / lim.umax * u_row)[None, :], np.zeros((1, 1)))
+    if weights.energy_weight > 0 or weights.min_power_w is not None:
+        ch["loss"] = (np.vstack([math.sqrt(veh.cs) * v_row, math.sqrt(m.resistance) / m.phi * u_row]),
+                      np.zeros((2, 1)))
+    Cv, Dv, Ev = voltage_output(params)
+    us = m.supply_voltage  # normalised by the supply: entries O(1) like the other channels
+    # U = Cv x + Dv u + Ev du/dt, du/dt = -a_u u + nu
+    ch["voltage"] = (np.concatenate([Cv[0], Dv[0] - Ev[0] * INPUT_LEAK, np.zeros(nw)])[None, :] / us, Ev / us)
+    C2p = np.zeros((3, n))
+    C2p[0, 0] = 1.0 / lim.hmax
+    C2p[1, 2] = veh.ku / params.tyre_static_load
+    C2p[2, 4] = 1.0 / lim.umax
+    p = plant(params, scheme)
+    Chinf = np.hstack([p.C1, p.D12, np.zeros((p.C1.shape[0], nw))])
+    return Augmented(A=A, B1=B1, B2=B2, Cy=Cy, channels=ch, C2=C2p, D22=np.zeros((3, 1)),
+                     Chinf=Chinf, Dhinf=np.zeros((p.C1.shape[0], 1)), n_wk=nw)
+
+
+def _scaling(params: Params, nw: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """State, input (nu) and measurement scales: stroke / hmax, tyre / static deflection, u / umax,
+    nu / (umax x 2 pi 10 Hz); the W_k states are balanced already."""
+    base = scaling_for(params)
+    Tx = np.diag(np.concatenate([np.diag(base.Tx), [params.limits.umax], np.ones(nw)]))
+    su = params.limits.umax * 2 * math.pi * 10.0
+    return Tx, su, base.Ty
+
+
+# ---- LMI problem ----------------------------------------------------------------------------
+
+@dataclass
+class ComfortLmi:
+    """What the LMIs returned (scaled variables in ``sol``) and the bounds per channel."""
+
+    sol: object
+    bounds: dict          # channel -> LMI bound of E[z'z] (SI units squared)
+    objective: float
+    sp: ScaledPlant
+    Tx: np.ndarray
+
+
+def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float) -> ComfortLmi:
+    """Minimise the weighted H2 objective subject to the optional constraints (module docstring)."""
+    ds, cw = params.design, params.design.comfort
+    Tx, su, Ty = _scaling(params, aug.n_wk)
+    Ti, Tyi = np.linalg.inv(Tx), np.linalg.inv(Ty)
+    sp = ScaledPlant(A=Ti @ aug.A @ Tx, B1=Ti @ aug.B1, B2=Ti @ aug.B2 * su, C1=aug.Chinf @ Tx,
+                     D11=np.zeros((aug.Chinf.shape[0], 1)), D12=aug.Dhinf * su, C2=aug.C2 @ Tx,
+                     D22=aug.D22 * su, Cy=Tyi @ aug.Cy @ Tx, scaling=Scaling(Tx=Tx, su=su, Ty=Ty))
+    pb = _Problem(sp, ds.lmi_margin)
+    pb.coupling()
+    pb.stability()          # P^-1 >= covariance (B1 carries sqrt(q): unit-intensity white input)
+    n = sp.A.shape[0]
+    I = np.eye(n)
+    Wv = {}
+    for name, (Cz, Dz) in aug.channels.items():
+        R = Cz @ Tx @ pb.X + (Dz * su) @ pb.Ch
+        S = Cz @ Tx + (Dz * su) @ pb.Dh @ sp.Cy
+        nz = Cz.shape[0]
+        W = cp.Variable((nz, nz), symmetric=True, name=f"W_{name}")
+        pb.add_psd(f"h2[{name}]", cp.bmat([[pb.X, I, R.T], [I, pb.Y, S.T], [R, S, W]]))
+        Wv[name] = W
+    veh = params.vehicle
+    q = road_intensity(params)
+    cons_extra = []
+    obj = cp.trace(Wv["comfort"])
+    for name in ("stroke", "force"):
+        if name in Wv:
+            obj = obj + cp.trace(Wv[name])
+    if "loss" in Wv:
+        if cw.energy_weight > 0:
+            obj = obj + cw.energy_weight * cp.trace(Wv["loss"])
+        if cw.min_power_w is not None:
+            cons_extra.append(("min_power", veh.ku * q / 2 - cw.min_power_w - cp.trace(Wv["loss"])))
+    if cw.voltage_rms_max is not None:
+        cons_extra.append(("voltage", (cw.voltage_rms_max / params.motor.supply_voltage) ** 2
+                           - cp.trace(Wv["voltage"])))
+    if cw.peak_constraints:
+        pb.peak(ds.peak_form, q / rho)   # |z4_i| <= 1 for int w^2 <= rho (B1 scaled by sqrt q)
+    if cw.hinf_bound is not None:
+        pb.bounded_real(1.0, cw.hinf_bound ** 2)
+    pb.region(ds.pole_region)
+    for name, expr in cons_extra:
+        pb.add_psd(name, cp.reshape(expr, (1, 1), order="F"))
+    status, dt = pb.solve(obj + ds.tie_break * 1e-2 * pb.regularizer(), ds.solver)
+    if status not in _OK:
+        raise InfeasibleDesign(f"{scheme} comfort: LMIs infeasible (solver status {status}); relax "
+                               "design.comfort (min_power_w, voltage_rms_max, peak_constraints) or "
+                               "design.pole_region", {"scheme": scheme, "mode": "comfort", "feasible": False,
+                                                      "rho": rho, "solver": {"name": ds.solver, "status": status}})
+    sol = pb.solution(status, ds.solver, dt, gamma=None, t=None)
+    bounds = {k: float(np.trace(np.atleast_2d(W.value))) for k, W in Wv.items()}
+    return ComfortLmi(sol=sol, bounds=bounds, objective=float(obj.value), sp=sp, Tx=Tx)
+
+
+def append_integrator(k: StateSpace) -> StateSpace:
+    """y -> u of a controller y -> nu followed by the input filter u' = -a_u u + nu (order + 1)."""
+    nk = k.A.shape[0]
+    A = np.zeros((nk + 1, nk + 1))
+    A[:nk, :nk] = k.A
+    A[nk, :nk] = k.C[0]
+    A[nk, nk] = -INPUT_LEAK
+    B = np.vstack([k.B, k.D])
+    C = np.zeros((1, nk + 1))
+    C[0, nk] = 1.0
+    return StateSpace(A=A, B=B, C=C, D=np.zeros((1, 2)))
+
+
+# ---- order reduction ------------------------------------------------------------------------
+
+def hankel_and_reduce(k: StateSpace, order: int) -> tuple[StateSpace, np.ndarray]:
+    """Balanced truncation of ``k`` to ``order`` states (square-root method).
+
+    The anti-stable part (poles with Re >= -1e-9 max|p|, e.g. the input integrator) is kept whole;
+    the stable part is balanced and truncated. Returns (reduced controller, Hankel singular values
+    of the stable part, descending).
+    """
+    A, B, C, D = k.A, k.B, k.C, k.D
+    n = A.shape[0]
+    if order >= n:
+        return k, np.zeros(0)
+    scale = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    T, Z, sdim = sla.schur(A, output="real", sort=lambda re, im: re < -1e-9 * scale)
+    # block-diagonalise: A -> [[A11, A12], [0, A22]] -> solve A11 X - X A22 = -A12
+    A11, A12, A22 = T[:sdim, :sdim], T[:sdim, sdim:], T[sdim:, sdim:]
+    X = sla.solve_sylvester(A11, -A22, -A12)
+    V = Z @ np.block([[np.eye(sdim), X], [np.zeros((n - sdim, sdim)), np.eye(n - sdim)]])
+    Vi = np.linalg.inv(V)
+    At, Bt, Ct = Vi @ A @ V, Vi @ B, C @ V
+    As, Bs, Cs = At[:sdim, :sdim], Bt[:sdim], Ct[:, :sdim]
+    Au, Bu, Cu = At[sdim:, sdim:], Bt[sdim:], Ct[:, sdim:]
+    r = order - (n - sdim)
+    if r < 0:
+        raise ConfigError("design.comfort.reduced_order", order,
+                          f"allowed >= {n - sdim} (the controller's poles on or right of the imaginary axis)")
+    Wc = gramian(As, Bs)
+    Wo = gramian(As.T, Cs.T)
+    Lc = _chol(Wc)
+    Lo = _chol(Wo)
+    U, s, Vt = np.linalg.svd(Lo.T @ Lc)
+    S = np.diag(s[:r] ** -0.5)
+    Tl = S @ U[:, :r].T @ Lo.T
+    Tr = Lc @ Vt[:r].T @ S
+    Ar, Br, Cr = Tl @ As @ Tr, Tl @ Bs, Cs @ Tr
+    red = StateSpace(A=sla.block_diag(Ar, Au), B=np.vstack([Br, Bu]), C=np.hstack([Cr, Cu]), D=D.copy())
+    return red, s
+
+
+def _chol(W: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh((W + W.T) / 2)
+    return V * np.sqrt(np.maximum(w, 0.0))
+
+
+# ---- verification (full W_k, Lyapunov) ------------------------------------------------------
+
+@dataclass(frozen=True)
+class ComfortVerification:
+    """Stationary statistics of the closed loop on the design road, ideal current loop, full W_k.
+
+    rms_body_acc_wk, rms_body_acc (m/s^2), rms_stroke (m), rms_force (N), rms_voltage (V),
+    avg_power_regen_w (W, physical sign, from -E[u v] - R E[u^2] / phi^2), avg_power_identity_w
+    (W, ku q / 2 - cs E[v^2] - R E[u^2] / phi^2: the same quantity by the power identity),
+    voltage_saturation_predicted (-, Gaussian), stable.
+    """
+
+    rms_body_acc_wk: float
+    rms_body_acc: float
+    rms_stroke: float
+    rms_force: float
+    rms_voltage: float
+    avg_power_regen_w: float
+    avg_power_identity_w: float
+    voltage_saturation_predicted: float
+    stable: bool
+
+
+def comfort_statistics(params: Params, ctrl: StateSpace | None, wk_order: int = 8) -> ComfortVerification:
+    """Lyapunov statistics of (quarter car + ``ctrl`` (y -> u, D = 0 or not) + full W_k) on the
+    configured ISO 8608 road; ``ctrl`` None is the passive (open-circuit) car."""
+    Ac, B1c, B2c = quarter_car(params)
+    if ctrl is None:
+        ctrl = StateSpace(A=np.zeros((0, 0)), B=np.zeros((0, 2)), C=np.zeros((1, 0)), D=np.zeros((1, 2)))
+    p = plant(params, "S1")
+    cl = closed_loop(p, ctrl)
+    A, B = cl.A, cl.B * math.sqrt(road_intensity(params))
+    nc = A.shape[0]
+    if np.max(np.linalg.eigvals(A).real) >= 0:
+        nan = float("nan")
+        return ComfortVerification(nan, nan, nan, nan, nan, nan, nan, nan, False)
+    # u = Cu xcl (+ Du B w = 0: Dy = 0); acc = A[1] x + u / ms
+    Cu = np.hstack([ctrl.D @ p.Cy, ctrl.C])
+    acc = np.hstack([Ac[1:2], np.zeros((1, nc - 4))]) + B2c[1, 0] * Cu
+    A_w, B_w, C_w, _ = wk_state_space(wk_order)
+    nw = A_w.shape[0]
+    Af = np.block([[A, np.zeros((nc, nw))], [B_w @ acc, A_w]])
+    Bf = np.vstack([B, np.zeros((nw, 1))])
+    Sig = gramian(Af, Bf)
+    ext = lambda r: np.hstack([r, np.zeros((r.shape[0], nw))])
+    var = lambda r: float((r @ Sig @ r.T)[0, 0])
+    v_row = np.zeros((1, nc))
+    v_row[0, 1], v_row[0, 3] = 1.0, -1.0
+    m, veh = params.motor, params.vehicle
+    Euu, Evv = var(ext(Cu)), var(ext(v_row))
+    Euv = float((ext(Cu) @ Sig @ ext(v_row).T)[0, 0])
+    q = road_intensity(params)
+    # voltage with an ideal current loop: U = phi v + R u / phi + (L / phi) du/dt; du/dt = Cu (A x + B w)
+    # has a white component Cu B w unless Cu B = 0 (then du/dt = Cu A x)
+    if abs(float((Cu @ B)[0, 0])) > 1e-12 * max(1.0, float(np.abs(Cu).max())):
+        rms_v = float("inf")
+    else:
+        Cv, Dv, Ev = voltage_output(params)
+        Urow = (np.hstack([Cv, np.zeros((1, nc - 4))]) + Dv[0, 0] * Cu + Ev[0, 0] * (Cu @ A))
+        rms_v = math.sqrt(max(var(ext(Urow)), 0.0))
+    wk_row = np.hstack([np.zeros((1, nc)), C_w])
+    sat = math.erfc(params.motor.supply_voltage / rms_v / math.sqrt(2)) if math.isfinite(rms_v) and rms_v > 0 else (1.0 if rms_v else 0.0)
+    return ComfortVerification(
+        rms_body_acc_wk=math.sqrt(var(wk_row)), rms_body_acc=math.sqrt(var(ext(acc))),
+        rms_stroke=math.sqrt(var(ext(np.eye(1, nc)))), rms_force=math.sqrt(Euu), rms_voltage=rms_v,
+        avg_power_regen_w=-Euv - m.resistance * Euu / m.phi ** 2,
+        avg_power_identity_w=veh.ku * q / 2 - veh.cs * Evv - m.resistance * Euu / m.phi ** 2,
+        voltage_saturation_predicted=sat, stable=True)
+
+
+# ---- the design -----------------------------------------------------------------------------
+
+def _min_damping(poles: np.ndarray) -> float:
+    mag = np.abs(poles)
+    return float(np.min(-poles.real / np.where(mag > 0, mag, 1.0))) if poles.size else 1.0
+
+
+def _check(params: Params, scheme: str, ctrl: StateSpace, st: ComfortVerification, what: str,
+           rel: float) -> None:
+    """VerificationError unless the closed loop is stable and meets the comfort constraints within
+    ``rel`` (relative; the LMIs promise them exactly for the full-order controller)."""
+    cw = params.design.comfort
+    if not st.stable:
+        raise VerificationError(f"{scheme} comfort: {what} closed loop is unstable")
+    if cw.voltage_rms_max is not None and st.rms_voltage > cw.voltage_rms_max * (1 + rel):
+        raise VerificationError(f"{scheme} comfort: {what} RMS winding voltage {st.rms_voltage:.4g} V "
+                                f"exceeds design.comfort.voltage_rms_max = {cw.voltage_rms_max:g} V")
+    if cw.min_power_w is not None and st.avg_power_regen_w < cw.min_power_w - rel * max(1.0, abs(cw.min_power_w)):
+        raise VerificationError(f"{scheme} comfort: {what} recovered power {st.avg_power_regen_w:.4g} W "
+                                f"is below design.comfort.min_power_w = {cw.min_power_w:g} W")
+
+
+def max_power_bound(params: Params) -> float:
+    """ku q / 2 (W): the road's average power input, an upper bound on the recovered power of any
+    stabilising linear controller on the design road (power identity, module docstring)."""
+    return params.vehicle.ku * road_intensity(params) / 2
+
+
+def synthesize_comfort(params: Params, scheme: str):
+    """Comfort-mode design (module docstring): LMIs, recovery, order reduction, verification.
+
+    Returns a :class:`~codegen.synthesis.design.Design` with mode "comfort"; its ``extra`` holds
+    the Lyapunov predictions (ideal current loop, full W_k): ``rms_body_acc_wk_predicted`` (m/s^2),
+    ``avg_power_regen_w_predicted`` (W), ``rms_voltage_predicted_v`` (V) and ``controller_order``
+    (before/after reduction).
+
+    Raises
+    ------
+    ConfigError : ``design.comfort.min_power_w`` above the road's power input ku q / 2.
+    InfeasibleDesign : the LMIs have no solution (e.g. a power demand no controller meets).
+    VerificationError : the recovered (or reduced) controller misses what the LMIs promised.
+    """
+    from ..current_loop import design_current_loop
+    from .design import MODE_GUARANTEES, Design, _solver_info
+    from .verify import verify
+    ds, cw = params.design, params.design.comfort
+    pmax = max_power_bound(params)
+    if cw.min_power_w is not None and cw.min_power_w >= pmax:
+        raise ConfigError("design.comfort.min_power_w", cw.min_power_w,
+                          f"allowed below {pmax:.4g} W, the average power the road puts into the car "
+                          f"(ku q / 2 for ISO 8608 class {params.road.iso_class} at {params.road.speed_kmh:g} km/h): "
+                          "no controller recovers more")
+    rho = params.rho
+    aug = augmented_plant(params, scheme, cw, cw.wk_design_order)
+    lm = solve_comfort(params, scheme, aug, rho)
+    k_aug, cond = recover(lm.sol, lm.sp)
+    full = append_integrator(k_aug)
+    st_design = comfort_statistics(params, full, cw.wk_design_order)
+    _check(params, scheme, full, st_design, "recovered", 1e-3)
+    if st_design.rms_body_acc_wk ** 2 > lm.bounds["comfort"] * (1 + 1e-3) + 1e-9:
+        raise VerificationError(f"{scheme} comfort: recovered W_k variance {st_design.rms_body_acc_wk ** 2:.6g} "
+                                f"exceeds its LMI bound {lm.bounds['comfort']:.6g}")
+    st_full = comfort_statistics(params, full, 8)
+    ctrl, st, hsv = full, st_full, np.zeros(0)
+    notes = [MODE_GUARANTEES["comfort"]]
+    if cw.reduced_order and cw.reduced_order < full.A.shape[0]:
+        red, hsv = hankel_and_reduce(full, cw.reduced_order)
+        st_red = comfort_statistics(params, red, 8)
+        _check(params, scheme, red, st_red, f"reduced (order {cw.reduced_order})", 0.02)
+        ctrl, st = red, st_red
+        notes.append(f"controller reduced by balanced truncation from {full.A.shape[0]} to "
+                     f"{red.A.shape[0]} states; W_k RMS {st_full.rms_body_acc_wk:.4f} -> {st_red.rms_body_acc_wk:.4f} "
+                     f"m/s^2, recovered power {st_full.avg_power_regen_w:.3f} -> {st_red.avg_power_regen_w:.3f} W "
+                     "(reduced closed loop verified again)")
+    ver = verify(plant(params, scheme), ctrl, rho)
+    if not ver.stable:
+        raise VerificationError(f"{scheme} comfort: closed loop with the plant of {scheme} is unstable")
+    gamma = float(cw.hinf_bound) if cw.hinf_bound is not None else float(ver.hinf_norm)
+    if ver.hinf_norm > gamma * (1 + ds.hinf_tolerance):
+        raise VerificationError(f"{scheme} comfort: verified H-infinity norm {ver.hinf_norm:.6g} exceeds "
+                                f"design.comfort.hinf_bound = {gamma:.6g}")
+    rr = params.road
+    extra = {
+        "rms_body_acc_wk_predicted": st.rms_body_acc_wk,
+        "avg_power_regen_w_predicted": st.avg_power_regen_w,
+        "rms_body_acc_predicted": st.rms_body_acc,
+        "rms_stroke_predicted_m": st.rms_stroke,
+        "rms_force_predicted_n": st.rms_force,
+        "rms_voltage_predicted_v": st.rms_voltage,
+        "voltage_saturation_predicted": st.voltage_saturation_predicted,
+        "controller_order": {"before": int(full.A.shape[0]), "after": int(ctrl.A.shape[0])},
+        "hankel_singular_values": hsv.tolist(),
+        "min_damping_ratio_closed_loop": _min_damping(ver.closed_loop_poles),
+        "comfort": {
+            "weights": {"stroke_weight": cw.stroke_weight, "force_weight": cw.force_weight,
+                        "energy_weight": cw.energy_weight},
+            "min_power_w": cw.min_power_w, "voltage_rms_max_v": cw.voltage_rms_max,
+            "peak_constraints": cw.peak_constraints, "hinf_bound": cw.hinf_bound,
+            "design_road": {"class": rr.iso_class, "speed_kmh": rr.speed_kmh,
+                            "intensity_m2_s": road_intensity(params), "power_input_w": max_power_bound(params)},
+            "wk_design_order": cw.wk_design_order,
+            "wk_design_max_gain_error_1_20hz": wk_approximation_error(cw.wk_design_order, 1.0, 20.0),
+            "lmi_bounds": lm.bounds,
+            "rms_body_acc_wk_design_filter": st_design.rms_body_acc_wk,
+            "avg_power_identity_w": st.avg_power_identity_w,
+        },
+    }
+    return Design(params=params, scheme=scheme, mode="comfort", rho=rho, gamma=gamma, controller=ctrl,
+                  verification=ver, current_loop=design_current_loop(params), solver=_solver_info(lm.sol),
+                  split_condition=cond, envelope=None, notes=tuple(notes), extra=extra)
