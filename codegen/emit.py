@@ -56,6 +56,9 @@ NOT_GUARANTEED = {
     "hinf": ("NOT guaranteed: any constraint (stroke, tyre load, force), parameter changes, and "
              "behaviour while the current or voltage limits are active."),
     "printed": "NOT guaranteed: the printed LMIs are infeasible for the paper's parameters.",
+    "comfort": ("NOT guaranteed: the predicted comfort, power and RMS voltage on other roads or speeds, "
+                "the bump constraints (unless designed with design.comfort.peak_constraints), parameter "
+                "changes, and behaviour while the current or voltage limits are active."),
 }
 SAMPLING_NOTE = ("Sampling: the sampled loop was verified (stability, H-infinity norm, bump response) "
                  "with the plant discretized exactly; inter-sample behaviour beyond that is not.")

@@ -136,9 +136,10 @@ class Comfort:
         "per-channel energy-to-peak constraints |z4_i| <= 1 at design.rho (the rigorous form)"))
     hinf_bound: float | None = field(default=None, metadata=_optnum(
         1e-3, 1e6, "-", doc="optional H-infinity bound on the scheme's performance output"))
-    wk_design_order: int = field(default=4, metadata=_int(
-        4, 8, doc="states of the W_k approximation used in the design: 4 (a-v transition and upward "
-                  "step), 6 (+ 0.4 Hz high-pass) or 8 (full); the verification always uses 8"))
+    wk_design_order: int = field(default=2, metadata=_int(
+        2, 8, doc="states of the W_k approximation used in the design: 2 (second-order gain fit), 4 "
+                  "(a-v transition and upward step), 6 (+ 0.4 Hz high-pass) or 8 (full); the "
+                  "verification always uses 8"))
     reduced_order: int = field(default=0, metadata=_int(
         0, 64, doc="balanced truncation of the controller to this many states (0: no reduction); "
                    "the reduced closed loop is verified again"))

@@ -58,7 +58,10 @@ from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
 from .recover import StateSpace, recover
 from .verify import closed_loop, gramian, hinf_norm
 
-WK_ORDERS = (4, 6, 8)
+WK_ORDERS = (2, 4, 6, 8)
+# 2-state design approximation of W_k, k (s + z) / (s^2 + 2 zeta wn s + wn^2): least-squares fit of
+# log |W_k| over 0.5-80 Hz (300 log-spaced points); only the gain matters for an RMS objective
+WK2 = {"k": 77.8317, "z": 12.6459, "wn": 48.3229, "zeta": 0.752302}
 INPUT_LEAK = 1.0  # rad/s: a_u of the input filter u' = -a_u u + nu, far below the 7 rad/s body mode
 
 
@@ -78,12 +81,17 @@ def road_intensity(params: Params) -> float:
 
 def wk_state_space(order: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(A, B, C, D) of the W_k weighting: 8 = the full ISO 2631-1 filter (band limiting, a-v
-    transition, upward step); 6 = without the 100 Hz low-pass; 4 = without the band limiting.
+    transition, upward step); 6 = without the 100 Hz low-pass; 4 = without the band limiting;
+    2 = the second-order gain fit :data:`WK2`.
 
     Balanced realization (states of comparable size). D = 0 for every order (relative degree >= 1).
     """
     if order not in WK_ORDERS:
-        raise ConfigError("design.comfort.wk_design_order", order, "allowed one of 4, 6, 8")
+        raise ConfigError("design.comfort.wk_design_order", order, "allowed one of 2, 4, 6, 8")
+    if order == 2:
+        c = WK2
+        A, B, C, D = sig.tf2ss([c["k"], c["k"] * c["z"]], [1.0, 2 * c["zeta"] * c["wn"], c["wn"] ** 2])
+        return _balance(A, B, C, D)
     z, p, k = wk_analog()
     w1, w2 = 2 * math.pi * 0.4, 2 * math.pi * 100.0
     p = list(p)

@@ -1,0 +1,268 @@
+"""The comfort-energy Pareto front: comfort-mode designs swept over recovered power, each verified
+and simulated with its generated C (SIL) on the design road and on the paper's bump.
+
+Sweep (epsilon-constraint method, docs/design-notes.md#comfort-energy-design): first the best-comfort
+design (no power term) and the most-power design (energy weight :data:`MAX_POWER_WEIGHT`, comfort a
+tie-breaker), both under the configured RMS-voltage constraint; their predicted recovered powers
+P_lo, P_hi bound the front. Then ``points`` designs minimise W_k comfort subject to
+P_regen >= P_j for P_j evenly spaced in [max(P_lo, min_power), P_lo + :data:`TOP` (P_hi - P_lo)]
+(the first one at P_lo is the best-comfort design itself). The power constraint is guaranteed by
+the LMIs for the ideal current loop (it is a convex bound through the exact power identity);
+every point is then emitted as float C, compiled, and simulated in the two-layer loop; the metrics
+reported are the simulated ones.
+
+Dask: with ``workers`` > 1 the points after the two bounds are designed and simulated on a local
+dask.distributed cluster (:mod:`codegen.campaign` uses the same machinery); each task is
+self-contained (parameters in, metrics out).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .errors import ConfigError
+from .params import Params, override
+
+MAX_POWER_WEIGHT = 100.0  # m^2/s^4/W: the loss term dominates comfort by ~1e4 at this weight
+TOP = 0.97                # fraction of [P_lo, P_hi] spanned (the last 3 % are numerically delicate)
+CSV_COLUMNS = ("index", "min_power_w", "energy_weight", "rms_body_acc_wk", "rms_body_acc",
+               "avg_power_regen_w", "rms_body_acc_wk_predicted", "avg_power_regen_w_predicted",
+               "peak_stroke_ratio_bump", "constraints_ok_bump", "rms_stroke_m", "voltage_saturation_fraction",
+               "controller_order")
+
+
+def _check_points(points) -> int:
+    if isinstance(points, bool) or not isinstance(points, int) or not 1 <= points <= 200:
+        raise ConfigError("--points", points, "allowed an integer in [1, 200]")
+    return points
+
+
+def road_params(params: Params, iso_class: str | None = None, speed_kmh: float | None = None,
+                duration: float | None = None, seed: int | None = None) -> Params:
+    """``params`` with ``[road]`` overridden (the design road of the comfort designs is ``[road]``)."""
+    changes = {k: v for k, v in (("iso_class", iso_class), ("speed_kmh", speed_kmh),
+                                 ("duration", duration), ("seed", seed)) if v is not None}
+    if not changes:
+        return params
+    names = {"iso_class": "--class", "speed_kmh": "--speed", "duration": "--duration", "seed": "--seed"}
+    try:
+        return override(params, "road", **changes)
+    except ConfigError as e:
+        name = e.field.split(".")[-1]
+        raise ConfigError(names.get(name, e.field), e.value, e.allowed) from None
+
+
+def simulate_design(params: Params, design, road, bump_road) -> dict:
+    """Emit ``design`` as float C, compile it (SIL), simulate it on ``road`` and ``bump_road``.
+
+    Returns the point's metrics: ``rms_body_acc_wk``, ``rms_body_acc`` (m/s^2), ``avg_power_regen_w``
+    (W, physical sign), ``voltage_saturation_fraction``, ``rms_stroke_m`` on the road;
+    ``peak_stroke_ratio_bump``, ``constraints_ok_bump`` on the bump.
+    """
+    from . import emit, sil
+    from .energy import metrics
+    from .simulate import simulate
+    em = emit.build(params, design.scheme, design=design, precision="float")
+    L = sil.load(em)
+    res = simulate(params, road, L.upper(), L.lower(), label=f"{design.scheme} {design.mode}")
+    m = metrics(res, params)
+    mb = metrics(simulate(params, bump_road, L.upper(), L.lower(), label="bump"), params)
+    return {"rms_body_acc_wk": m["rms_body_acc_wk"], "rms_body_acc": m["rms_body_acc"],
+            "avg_power_regen_w": m["avg_power_regen_w"],
+            "voltage_saturation_fraction": m["voltage_saturation_fraction"],
+            "rms_stroke_m": float(np.sqrt(np.mean(res.states[:, 0] ** 2))),
+            "peak_stroke_ratio_bump": mb["peak_stroke_ratio"], "constraints_ok_bump": mb["constraints_ok"],
+            "peak_tyre_load_ratio_bump": mb["peak_tyre_load_ratio"],
+            "peak_force_ratio_bump": mb["peak_force_ratio"]}
+
+
+def _point(params: Params, scheme: str, min_power: float | None, energy_weight: float | None,
+           road, bump_road) -> dict:
+    from .synthesis import synthesize
+    changes: dict = {"min_power_w": min_power}
+    if energy_weight is not None:
+        changes["energy_weight"] = energy_weight
+    p = override(params, "design.comfort", **changes)
+    d = synthesize(p, scheme, "comfort")
+    out = simulate_design(p, d, road, bump_road)
+    cw = p.design.comfort
+    out.update({
+        "weights": {"stroke_weight": cw.stroke_weight, "force_weight": cw.force_weight,
+                    "energy_weight": cw.energy_weight, "min_power_w": cw.min_power_w},
+        "rms_body_acc_wk_predicted": d.extra["rms_body_acc_wk_predicted"],
+        "avg_power_regen_w_predicted": d.extra["avg_power_regen_w_predicted"],
+        "rms_voltage_predicted_v": d.extra["rms_voltage_predicted_v"],
+        "controller_order": d.extra["controller_order"],
+        "controller": d.controller.as_lists(),
+    })
+    return out
+
+
+def _task(args):  # a dask task: self-contained
+    prm, scheme, min_power, road_kw = args
+    from . import road as R
+    return _point(prm, scheme, min_power, None, R.iso8608(**road_kw), R.bump(prm))
+
+
+def references(params: Params, road, bump_road) -> tuple[dict, dict]:
+    """(passive, paper) metrics: open and short circuit (reference models), S1-S3 paper mode (SIL)."""
+    from .designs import design_for
+    from .energy import metrics
+    from .simulate import controllers, simulate
+    passive = {}
+    for name in ("passive", "passive-short"):
+        up, lo, _ = controllers(params, name)
+        m = metrics(simulate(params, road, up, lo, label=name), params)
+        mb = metrics(simulate(params, bump_road, up, lo, label=name), params)
+        passive[name] = {"rms_body_acc_wk": m["rms_body_acc_wk"], "rms_body_acc": m["rms_body_acc"],
+                         "avg_power_regen_w": m["avg_power_regen_w"],
+                         "peak_stroke_ratio_bump": mb["peak_stroke_ratio"],
+                         "constraints_ok_bump": mb["constraints_ok"], "voltage_saturation_fraction": 0.0}
+    paper = {}
+    for s in ("S1", "S2", "S3"):
+        d = design_for(params, s, "paper")
+        paper[s] = simulate_design(params, d, road, bump_road)
+    return passive, paper
+
+
+def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: float | None = None,
+          workers: int = 1, progress=None) -> dict:
+    """The front on ``params.road`` (module docstring). Returns the ``pareto --json`` object:
+    ``road``, ``points`` (sorted by recovered power), ``passive``, ``paper``, ``bounds``.
+
+    Raises
+    ------
+    ConfigError : ``--points`` outside [1, 200]; ``--min-power`` above what any design reaches
+        (the road's power input ku q / 2 before any solve, then the most-power design's power).
+    """
+    from . import road as R
+    from .synthesis import synthesize
+    from .synthesis.comfort import max_power_bound
+    points = _check_points(points)
+    pin = max_power_bound(params)
+    if min_power is not None:
+        if isinstance(min_power, bool) or not isinstance(min_power, (int, float)) or not math.isfinite(min_power):
+            raise ConfigError("--min-power", min_power, "allowed a finite number in W")
+        if min_power >= pin:
+            raise ConfigError("--min-power", min_power, f"allowed below {pin:.4g} W, the average power the "
+                              "road puts into the car (no design recovers more)")
+    rr = params.road
+    road = R.iso8608(rr.iso_class, rr.speed_kmh, rr.duration, rr.seed)
+    bump_road = R.bump(params)
+    tick = progress or (lambda *a: None)
+    total = points + 2
+    base = override(params, "design.comfort", min_power_w=None)
+    best = synthesize(override(base, "design.comfort", energy_weight=0.0), scheme, "comfort")
+    tick(1, total, "best-comfort bound")
+    most = synthesize(override(base, "design.comfort", energy_weight=MAX_POWER_WEIGHT), scheme, "comfort")
+    tick(2, total, "most-power bound")
+    p_lo = best.extra["avg_power_regen_w_predicted"]
+    p_hi = most.extra["avg_power_regen_w_predicted"]
+    if min_power is not None and min_power > p_hi:
+        raise ConfigError("--min-power", min_power, f"allowed <= {p_hi:.4g} W, the most a design with "
+                          f"design.comfort.voltage_rms_max = {params.design.comfort.voltage_rms_max} V "
+                          "recovers on this road")
+    start = p_lo if min_power is None else max(p_lo, float(min_power))
+    span = max(0.0, p_hi - start)
+    levels = [start + TOP * span * j / max(1, points - 1) for j in range(points)]
+    # the first level at P_lo: the best-comfort design itself (no power constraint)
+    demands = [None if (j == 0 and start == p_lo) else lv for j, lv in enumerate(levels)]
+    road_kw = {"iso_class": rr.iso_class, "speed_kmh": rr.speed_kmh, "duration": rr.duration, "seed": rr.seed}
+    results: list[dict] = []
+    if workers > 1:
+        from dask.distributed import Client, LocalCluster, as_completed
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster, Client(cluster) as client:
+            futs = client.map(_task, [(base, scheme, dm, road_kw) for dm in demands], pure=False)
+            for k, fut in enumerate(as_completed(futs), 1):
+                results.append(fut.result())
+                tick(2 + k, total, f"point {k}/{points}")
+    else:
+        for k, dm in enumerate(demands, 1):
+            results.append(_point(base, scheme, dm, None, road, bump_road))
+            tick(2 + k, total, f"point {k}/{points}")
+    results.sort(key=lambda r: (r["avg_power_regen_w_predicted"], r["rms_body_acc_wk_predicted"]))
+    passive, paper = references(params, road, bump_road)
+    return {"road": {"kind": "iso8608", "class": rr.iso_class, "speed_kmh": rr.speed_kmh,
+                     "duration_s": rr.duration, "seed": rr.seed,
+                     "intensity_m2_s": road.info["velocity_psd_one_sided"] / 2, "power_input_w": pin},
+            "scheme": scheme,
+            "bounds": {"best_comfort_power_w_predicted": p_lo, "most_power_w_predicted": p_hi,
+                       "voltage_rms_max_v": params.design.comfort.voltage_rms_max},
+            "points": results, "passive": passive, "paper": paper}
+
+
+def csv_text(front: dict) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    for i, p in enumerate(front["points"]):
+        row = {**p, "index": i, "min_power_w": p["weights"]["min_power_w"],
+               "energy_weight": p["weights"]["energy_weight"],
+               "controller_order": p["controller_order"]["after"]}
+        w.writerow(["" if row.get(c) is None else (f"{row[c]:.9g}" if isinstance(row[c], float) else row[c])
+                    for c in CSV_COLUMNS])
+    return buf.getvalue()
+
+
+def figure_png(front: dict) -> bytes:
+    """The front (W_k RMS against recovered power, simulated) with passive, passive-short, S1-S3."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=110)
+    pts = front["points"]
+    ax.plot([p["avg_power_regen_w"] for p in pts], [p["rms_body_acc_wk"] for p in pts], "o-",
+            color="tab:blue", label="comfort front (generated C, SIL)")
+    ax.plot([p["avg_power_regen_w_predicted"] for p in pts], [p["rms_body_acc_wk_predicted"] for p in pts],
+            "x:", color="tab:cyan", label="predicted (Lyapunov, ideal current loop)")
+    for name, mk in (("passive", "s"), ("passive-short", "D")):
+        r = front["passive"][name]
+        ax.plot([r["avg_power_regen_w"]], [r["rms_body_acc_wk"]], mk, color="0.3", label=name)
+    for s, c in (("S1", "tab:orange"), ("S2", "tab:green"), ("S3", "tab:red")):
+        r = front["paper"][s]
+        ax.plot([r["avg_power_regen_w"]], [r["rms_body_acc_wk"]], "^", color=c, label=f"{s} paper mode")
+    rd = front["road"]
+    ax.set_xlabel("recovered power -u v - u^2 R / phi^2 (W)")
+    ax.set_ylabel("W_k-weighted RMS body acceleration (m/s^2)")
+    ax.set_title(f"Comfort vs energy: ISO 8608 class {rd['class']}, {rd['speed_kmh']:g} km/h, "
+                 f"{rd['duration_s']:g} s, seed {rd['seed']}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def files(front: dict) -> dict[str, bytes]:
+    """{name: bytes} of the output folder: pareto.json, pareto.csv, pareto.png."""
+    from .cli.output import finite_json
+    clean, _ = finite_json(front)
+    return {"pareto.json": (json.dumps(clean, indent=1, allow_nan=False) + "\n").encode(),
+            "pareto.csv": csv_text(front).encode(), "pareto.png": figure_png(front)}
+
+
+def summary(front: dict) -> dict:
+    """Numbers the report and the acceptance need: best comfort vs passive, points vs S1 and passive."""
+    pts = front["points"]
+    pas = front["passive"]["passive"]["rms_body_acc_wk"]
+    s1 = front["paper"]["S1"]
+    best = min(pts, key=lambda p: p["rms_body_acc_wk"])
+    def best_at(pw):
+        c = [p for p in pts if p["avg_power_regen_w"] >= pw]
+        return min(c, key=lambda p: p["rms_body_acc_wk"]) if c else None
+    at_s1, at_0 = best_at(s1["avg_power_regen_w"]), best_at(0.0)
+    rel = lambda a, b: (a / b - 1.0) if a is not None else None
+    return {"passive_wk": pas, "best": best, "best_vs_passive": rel(best["rms_body_acc_wk"], pas),
+            "s1": s1, "at_s1_power": at_s1,
+            "at_s1_power_vs_s1": rel(at_s1["rms_body_acc_wk"], s1["rms_body_acc_wk"]) if at_s1 else None,
+            "at_zero_power": at_0,
+            "at_zero_power_vs_passive": rel(at_0["rms_body_acc_wk"], pas) if at_0 else None}
