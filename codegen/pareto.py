@@ -29,7 +29,7 @@ import numpy as np
 from .errors import ConfigError
 from .params import Params, override
 
-MAX_POWER_WEIGHT = 100.0  # m^2/s^4/W: the loss term dominates comfort by ~1e4 at this weight
+MAX_POWER_WEIGHT = 1.0  # m^2/s^4/W: the loss term (~30 W) then outweighs comfort (~0.5 m^2/s^4) 60-fold
 TOP = 0.97                # fraction of [P_lo, P_hi] spanned (the last 3 % are numerically delicate)
 CSV_COLUMNS = ("index", "min_power_w", "energy_weight", "rms_body_acc_wk", "rms_body_acc",
                "avg_power_regen_w", "rms_body_acc_wk_predicted", "avg_power_regen_w_predicted",

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cvxpy as cp
 import numpy as np
@@ -220,8 +220,9 @@ class ComfortLmi:
     Tx: np.ndarray
 
 
-def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float) -> ComfortLmi:
-    """Minimise the weighted H2 objective subject to the optional constraints (module docstring)."""
+def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, region=None) -> ComfortLmi:
+    """Minimise the weighted H2 objective subject to the optional constraints (module docstring);
+    ``region``: the pole region imposed by LMIs (default ``design.pole_region``)."""
     ds, cw = params.design, params.design.comfort
     Tx, su, Ty = _scaling(params, aug.n_wk)
     Ti, Tyi = np.linalg.inv(Tx), np.linalg.inv(Ty)
@@ -260,7 +261,7 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float) -> Co
         pb.peak(ds.peak_form, q / rho)   # |z4_i| <= 1 for int w^2 <= rho (B1 scaled by sqrt q)
     if cw.hinf_bound is not None:
         pb.bounded_real(1.0, cw.hinf_bound ** 2)
-    pb.region(ds.pole_region)
+    pb.region(ds.pole_region if region is None else region)
     for name, expr in cons_extra:
         pb.add_psd(name, cp.reshape(expr, (1, 1), order="F"))
     status, dt = pb.solve(obj + ds.tie_break * 1e-2 * pb.regularizer(), ds.solver)
@@ -355,51 +356,90 @@ class ComfortVerification:
     stable: bool
 
 
-def comfort_statistics(params: Params, ctrl: StateSpace | None, wk_order: int = 8) -> ComfortVerification:
-    """Lyapunov statistics of (quarter car + ``ctrl`` (y -> u, D = 0 or not) + full W_k) on the
-    configured ISO 8608 road; ``ctrl`` None is the passive (open-circuit) car."""
-    Ac, B1c, B2c = quarter_car(params)
-    if ctrl is None:
-        ctrl = StateSpace(A=np.zeros((0, 0)), B=np.zeros((0, 2)), C=np.zeros((1, 0)), D=np.zeros((1, 2)))
-    p = plant(params, "S1")
-    cl = closed_loop(p, ctrl)
-    A, B = cl.A, cl.B * math.sqrt(road_intensity(params))
+def _statistics(params: Params, A: np.ndarray, B: np.ndarray, rows: dict, wk_order: int) -> ComfortVerification:
+    """Stationary statistics of x' = A x + B w (w unit-intensity white; B carries sqrt(q)) with
+    the W_k filter on ``rows["acc"]``; rows: acc, u (N), v (m/s), stroke (m), I (A), U (V, or None)."""
     nc = A.shape[0]
     if np.max(np.linalg.eigvals(A).real) >= 0:
         nan = float("nan")
         return ComfortVerification(nan, nan, nan, nan, nan, nan, nan, nan, False)
-    # u = Cu xcl (+ Du B w = 0: Dy = 0); acc = A[1] x + u / ms
-    Cu = np.hstack([ctrl.D @ p.Cy, ctrl.C])
-    acc = np.hstack([Ac[1:2], np.zeros((1, nc - 4))]) + B2c[1, 0] * Cu
     A_w, B_w, C_w, _ = wk_state_space(wk_order)
     nw = A_w.shape[0]
-    Af = np.block([[A, np.zeros((nc, nw))], [B_w @ acc, A_w]])
+    Af = np.block([[A, np.zeros((nc, nw))], [B_w @ rows["acc"], A_w]])
     Bf = np.vstack([B, np.zeros((nw, 1))])
     Sig = gramian(Af, Bf)
     ext = lambda r: np.hstack([r, np.zeros((r.shape[0], nw))])
-    var = lambda r: float((r @ Sig @ r.T)[0, 0])
-    v_row = np.zeros((1, nc))
-    v_row[0, 1], v_row[0, 3] = 1.0, -1.0
+    cov = lambda r1, r2: float((ext(r1) @ Sig @ ext(r2).T)[0, 0])
     m, veh = params.motor, params.vehicle
-    Euu, Evv = var(ext(Cu)), var(ext(v_row))
-    Euv = float((ext(Cu) @ Sig @ ext(v_row).T)[0, 0])
+    Euu, Evv, EII = cov(rows["u"], rows["u"]), cov(rows["v"], rows["v"]), cov(rows["I"], rows["I"])
     q = road_intensity(params)
-    # voltage with an ideal current loop: U = phi v + R u / phi + (L / phi) du/dt; du/dt = Cu (A x + B w)
-    # has a white component Cu B w unless Cu B = 0 (then du/dt = Cu A x)
-    if abs(float((Cu @ B)[0, 0])) > 1e-12 * max(1.0, float(np.abs(Cu).max())):
-        rms_v = float("inf")
-    else:
-        Cv, Dv, Ev = voltage_output(params)
-        Urow = (np.hstack([Cv, np.zeros((1, nc - 4))]) + Dv[0, 0] * Cu + Ev[0, 0] * (Cu @ A))
-        rms_v = math.sqrt(max(var(ext(Urow)), 0.0))
-    wk_row = np.hstack([np.zeros((1, nc)), C_w])
-    sat = math.erfc(params.motor.supply_voltage / rms_v / math.sqrt(2)) if math.isfinite(rms_v) and rms_v > 0 else (1.0 if rms_v else 0.0)
+    rms_v = math.sqrt(max(cov(rows["U"], rows["U"]), 0.0)) if rows.get("U") is not None else float("inf")
+    wk = math.sqrt(max(float((np.hstack([np.zeros(nc), C_w[0]]) @ Sig @ np.hstack([np.zeros(nc), C_w[0]]))), 0.0))
+    sat = math.erfc(m.supply_voltage / rms_v / math.sqrt(2)) if math.isfinite(rms_v) and rms_v > 0 else (
+        1.0 if rms_v else 0.0)
     return ComfortVerification(
-        rms_body_acc_wk=math.sqrt(var(wk_row)), rms_body_acc=math.sqrt(var(ext(acc))),
-        rms_stroke=math.sqrt(var(ext(np.eye(1, nc)))), rms_force=math.sqrt(Euu), rms_voltage=rms_v,
-        avg_power_regen_w=-Euv - m.resistance * Euu / m.phi ** 2,
-        avg_power_identity_w=veh.ku * q / 2 - veh.cs * Evv - m.resistance * Euu / m.phi ** 2,
+        rms_body_acc_wk=wk, rms_body_acc=math.sqrt(cov(rows["acc"], rows["acc"])),
+        rms_stroke=math.sqrt(cov(rows["stroke"], rows["stroke"])), rms_force=math.sqrt(Euu), rms_voltage=rms_v,
+        avg_power_regen_w=-cov(rows["u"], rows["v"]) - m.resistance * EII,
+        avg_power_identity_w=veh.ku * q / 2 - veh.cs * Evv - m.resistance * EII,
         voltage_saturation_predicted=sat, stable=True)
+
+
+def _empty() -> StateSpace:
+    return StateSpace(A=np.zeros((0, 0)), B=np.zeros((0, 2)), C=np.zeros((1, 0)), D=np.zeros((1, 2)))
+
+
+def comfort_statistics(params: Params, ctrl: StateSpace | None, wk_order: int = 8) -> ComfortVerification:
+    """Lyapunov statistics of (quarter car + ``ctrl`` (y -> u) + W_k of ``wk_order``) on the
+    configured ISO 8608 road with an *ideal current loop* (u as commanded, no force clipping);
+    ``ctrl`` None is the passive (open-circuit) car. The voltage is that the ideal loop needs,
+    U = phi v + R u / phi + (L / phi) du/dt (infinite when du/dt has a white component)."""
+    Ac, _, B2c = quarter_car(params)
+    ctrl = _empty() if ctrl is None else ctrl
+    p = plant(params, "S1")
+    cl = closed_loop(p, ctrl)
+    A, B = cl.A, cl.B * math.sqrt(road_intensity(params))
+    nc = A.shape[0]
+    Cu = np.hstack([ctrl.D @ p.Cy, ctrl.C])            # u = Cu xcl (Dy = 0)
+    row = lambda *idx: np.array([[1.0 if i in idx else 0.0 for i in range(nc)]])
+    rows = {"acc": np.hstack([Ac[1:2], np.zeros((1, nc - 4))]) + B2c[1, 0] * Cu, "u": Cu,
+            "v": row(1) - row(3), "stroke": row(0), "I": Cu / params.motor.phi, "U": None}
+    # du/dt = Cu (A x + B w) is finite-variance only when Cu B = 0
+    if abs(float((Cu @ B)[0, 0])) <= 1e-12 * max(1.0, float(np.abs(Cu).max())):
+        Cv, Dv, Ev = voltage_output(params)
+        rows["U"] = np.hstack([Cv, np.zeros((1, nc - 4))]) + Dv[0, 0] * Cu + Ev[0, 0] * (Cu @ A)
+    return _statistics(params, A, B, rows, wk_order)
+
+
+def current_loop_statistics(params: Params, ctrl: StateSpace) -> ComfortVerification:
+    """As :func:`comfort_statistics` with the *continuous* current loop of :mod:`codegen.current_loop`
+    instead of an ideal one (no supply limit): L dI/dt = U - R I - phi v, sigma' = I - i_ref,
+    U = -k1 I - k2 sigma, i_ref = (controller output) / phi; full W_k. States [x (4), I, sigma, xi]."""
+    from ..current_loop import design_current_loop
+    Ac, B1c, B2c = quarter_car(params)
+    m = params.motor
+    k1, k2 = design_current_loop(params).K
+    nk = ctrl.A.shape[0]
+    n = 6 + nk
+    Cy = np.eye(2, 4)
+    A = np.zeros((n, n))
+    A[:4, :4] = Ac
+    A[:4, 4] = B2c[:, 0] * m.phi
+    A[4, 1], A[4, 3] = -m.phi / m.inductance, m.phi / m.inductance
+    A[4, 4] = (-m.resistance - k1) / m.inductance
+    A[4, 5] = -k2 / m.inductance
+    A[5, 4] = 1.0
+    A[5, :4] = -(ctrl.D @ Cy)[0] / m.phi
+    A[5, 6:] = -ctrl.C[0] / m.phi
+    A[6:, :4] = ctrl.B @ Cy
+    A[6:, 6:] = ctrl.A
+    B = np.zeros((n, 1))
+    B[:4, 0] = B1c[:, 0] * math.sqrt(road_intensity(params))
+    row = lambda *idx: np.array([[1.0 if i in idx else 0.0 for i in range(n)]])
+    uI = m.phi * row(4)
+    rows = {"acc": np.hstack([Ac[1:2], np.zeros((1, n - 4))]) + B2c[1, 0] * uI, "u": uI,
+            "v": row(1) - row(3), "stroke": row(0), "I": row(4), "U": -k1 * row(4) - k2 * row(5)}
+    return _statistics(params, A, B, rows, 8)
 
 
 # ---- the design -----------------------------------------------------------------------------
@@ -456,9 +496,25 @@ def synthesize_comfort(params: Params, scheme: str):
                           "no controller recovers more")
     rho = params.rho
     aug = augmented_plant(params, scheme, cw, cw.wk_design_order)
-    lm = solve_comfort(params, scheme, aug, rho)
-    k_aug, cond = recover(lm.sol, lm.sp)
-    full = append_integrator(k_aug)
+    pr = ds.pole_region
+    zeta_req = math.cos(math.radians(pr.sector_angle_deg)) if pr.sector_angle_deg > 0 else 0.0
+    notes = [MODE_GUARANTEES["comfort"]]
+    # The damping sector shares X, Y with the H2 channels and costs comfort through that alone
+    # (docs/design-notes.md#comfort-energy-design); the requirement itself is checked exactly on the
+    # recovered loop, so the sector LMI is imposed only when the loop designed without it misses it.
+    relaxed = replace(pr, max_angle_deg=0.0, min_damping_ratio=0.0)
+    for region in ((relaxed, pr) if zeta_req > 0 else (pr,)):
+        lm = solve_comfort(params, scheme, aug, rho, region)
+        k_aug, cond = recover(lm.sol, lm.sp)
+        full = append_integrator(k_aug)
+        zeta = _min_damping(np.linalg.eigvals(closed_loop(plant(params, scheme), full).A))
+        if zeta >= zeta_req:
+            break
+    if zeta < zeta_req * (1 - 1e-3):
+        raise VerificationError(f"{scheme} comfort: verified closed-loop damping ratio {zeta:.4g} is below "
+                                f"design.pole_region.min_damping_ratio = {zeta_req:.4g}")
+    notes.append(f"closed-loop damping ratio {zeta:.3g} >= {zeta_req:g} verified on the recovered loop"
+                 + ("" if region is relaxed or zeta_req == 0 else " (sector LMI imposed)"))
     st_design = comfort_statistics(params, full, cw.wk_design_order)
     _check(params, scheme, full, st_design, "recovered", 1e-3)
     if st_design.rms_body_acc_wk ** 2 > lm.bounds["comfort"] * (1 + 1e-3) + 1e-9:
@@ -466,11 +522,15 @@ def synthesize_comfort(params: Params, scheme: str):
                                 f"exceeds its LMI bound {lm.bounds['comfort']:.6g}")
     st_full = comfort_statistics(params, full, 8)
     ctrl, st, hsv = full, st_full, np.zeros(0)
-    notes = [MODE_GUARANTEES["comfort"]]
     if cw.reduced_order and cw.reduced_order < full.A.shape[0]:
         red, hsv = hankel_and_reduce(full, cw.reduced_order)
         st_red = comfort_statistics(params, red, 8)
         _check(params, scheme, red, st_red, f"reduced (order {cw.reduced_order})", 0.02)
+        zr = _min_damping(np.linalg.eigvals(closed_loop(plant(params, scheme), red).A))
+        if zr < zeta_req * (1 - 1e-3):
+            raise VerificationError(f"{scheme} comfort: the closed loop with the controller reduced to "
+                                    f"design.comfort.reduced_order = {cw.reduced_order} has damping ratio "
+                                    f"{zr:.4g} < {zeta_req:.4g}")
         ctrl, st = red, st_red
         notes.append(f"controller reduced by balanced truncation from {full.A.shape[0]} to "
                      f"{red.A.shape[0]} states; W_k RMS {st_full.rms_body_acc_wk:.4f} -> {st_red.rms_body_acc_wk:.4f} "
@@ -483,6 +543,7 @@ def synthesize_comfort(params: Params, scheme: str):
     if ver.hinf_norm > gamma * (1 + ds.hinf_tolerance):
         raise VerificationError(f"{scheme} comfort: verified H-infinity norm {ver.hinf_norm:.6g} exceeds "
                                 f"design.comfort.hinf_bound = {gamma:.6g}")
+    st_cl = current_loop_statistics(params, ctrl)
     rr = params.road
     extra = {
         "rms_body_acc_wk_predicted": st.rms_body_acc_wk,
@@ -491,6 +552,9 @@ def synthesize_comfort(params: Params, scheme: str):
         "rms_stroke_predicted_m": st.rms_stroke,
         "rms_force_predicted_n": st.rms_force,
         "rms_voltage_predicted_v": st.rms_voltage,
+        "rms_body_acc_wk_predicted_current_loop": st_cl.rms_body_acc_wk,
+        "avg_power_regen_w_predicted_current_loop": st_cl.avg_power_regen_w,
+        "rms_voltage_predicted_current_loop_v": st_cl.rms_voltage,
         "voltage_saturation_predicted": st.voltage_saturation_predicted,
         "controller_order": {"before": int(full.A.shape[0]), "after": int(ctrl.A.shape[0])},
         "hankel_singular_values": hsv.tolist(),

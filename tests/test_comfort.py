@@ -1,0 +1,161 @@
+"""Comfort mode (codegen.synthesis.comfort): the W_k filter against ISO 2631-1, the road intensity
+against ISO 8608, the power identity, predictions against the two-layer simulation of the generated
+C, constraints, order reduction, and the synth --json keys."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from codegen import params as P
+from codegen import road as R
+from codegen.cli import main
+from codegen.energy import metrics, wk_gain
+from codegen.synthesis import comfort as C
+from codegen.synthesis import synthesize_cached
+
+# ISO 2631-1:1997, Table 3, column W_k (principal weighting, z-axis, seat): weighting factors x 1000
+# at the one-third-octave band centres 0.1-400 Hz (the standard's nominal band frequencies)
+ISO_2631_TABLE3_WK = {
+    0.1: 31.2, 0.125: 48.6, 0.16: 79.0, 0.2: 121, 0.25: 182, 0.315: 263, 0.4: 352, 0.5: 418,
+    0.63: 459, 0.8: 477, 1.0: 482, 1.25: 484, 1.6: 494, 2.0: 531, 2.5: 631, 3.15: 804, 4.0: 967,
+    5.0: 1039, 6.3: 1054, 8.0: 1036, 10.0: 988, 12.5: 902, 16.0: 768, 20.0: 636, 25.0: 513,
+    31.5: 405, 40.0: 314, 50.0: 246, 63.0: 186, 80.0: 132, 100.0: 88.7, 125.0: 54.0, 160.0: 28.5,
+    200.0: 15.2, 250.0: 7.90, 315.0: 3.98, 400.0: 1.95,
+}
+
+
+def _prm(**comfort):
+    prm = P.load(None)
+    return P.override(prm, "design.comfort", **comfort) if comfort else prm
+
+
+def test_wk_filter_matches_iso_2631_table3():
+    """The analog W_k (codegen.energy.wk_analog, used by wk_filter and the designs) reproduces the
+    standard's tabulated factors within 0.1 dB (the table has 3 significant digits, +-0.05 dB)."""
+    f = np.array(list(ISO_2631_TABLE3_WK))
+    table = np.array(list(ISO_2631_TABLE3_WK.values())) / 1000.0
+    err_db = 20 * np.log10(wk_gain(f) / table)
+    assert np.max(np.abs(err_db)) < 0.1, dict(zip(f, err_db.round(3)))
+
+
+def test_wk_state_space_realises_the_full_filter_and_the_design_fit_is_close():
+    f = np.logspace(-1, 2.5, 60)
+    for order, tol in ((8, 1e-6), (2, 0.11)):
+        A, B, Cw, D = C.wk_state_space(order)
+        g = np.array([abs((Cw @ np.linalg.solve(2j * math.pi * fi * np.eye(len(A)) - A, B) + D)[0, 0]) for fi in f])
+        band = (f >= 1.0) & (f <= 20.0) if order == 2 else slice(None)
+        assert np.max(np.abs(g[band] / wk_gain(f[band]) - 1)) < tol
+
+
+def test_road_intensity_is_iso_8608_class_c_at_30_kmh():
+    # q = S_w / 2, S_w = (2 pi n0)^2 Gd(n0) V: class C 256e-6 m^3, n0 = 0.1 /m, V = 30 / 3.6 m/s
+    q = 0.5 * (2 * math.pi * 0.1) ** 2 * 256e-6 * (30 / 3.6)
+    assert C.road_intensity(P.load(None)) == pytest.approx(q, rel=1e-12)
+    assert q == pytest.approx(4.2110e-4, rel=1e-4)
+    # the road's average power input ku q / 2 bounds any recovered power
+    assert C.max_power_bound(P.load(None)) == pytest.approx(2e5 * q / 2, rel=1e-12)
+
+
+def test_passive_lyapunov_matches_the_simulated_road():
+    """Open circuit: the white-road Lyapunov W_k RMS agrees with 60 s of the synthesised ISO road."""
+    from codegen.simulate import run
+    prm = P.load(None)
+    st = C.comfort_statistics(prm, None)
+    m = metrics(run(prm, "passive", R.iso8608("C", 30.0, 60.0, 0)), prm)
+    assert st.rms_body_acc_wk == pytest.approx(m["rms_body_acc_wk"], rel=0.03)
+    assert st.rms_body_acc == pytest.approx(m["rms_body_acc"], rel=0.03)
+
+
+def test_power_identity_and_the_paper_design():
+    """-E[u v] - R E[I^2] (direct) equals ku q / 2 - cs E[v^2] - R E[I^2] (road power input minus the
+    damper) for S1, ideal and with the current loop; the current-loop prediction of S1's power is
+    within 5 % of the two-layer simulation (the ideal loop over-predicts it)."""
+    from codegen.designs import design_for
+    from codegen.simulate import run
+    prm = P.load(None)
+    d = design_for(prm, "S1", "paper")
+    ideal = C.comfort_statistics(prm, d.controller)
+    cl = C.current_loop_statistics(prm, d.controller)
+    for st in (ideal, cl):
+        assert st.avg_power_regen_w == pytest.approx(st.avg_power_identity_w, rel=1e-6)
+    m = metrics(run(prm, "S1", R.iso8608("C", 30.0, 60.0, 0)), prm)
+    assert m["voltage_saturation_fraction"] < 0.01
+    assert cl.avg_power_regen_w == pytest.approx(m["avg_power_regen_w"], rel=0.05)
+    assert cl.rms_body_acc_wk == pytest.approx(m["rms_body_acc_wk"], rel=0.02)
+
+
+@pytest.fixture(scope="module")
+def low_voltage():
+    """A comfort design whose supply limit stays inactive on the design road (12 V RMS budget)."""
+    prm = _prm(voltage_rms_max=12.0, energy_weight=0.03)
+    return prm, synthesize_cached(prm, "S1", "comfort")
+
+
+def test_prediction_matches_sil_of_generated_c_where_supply_is_inactive(low_voltage):
+    from codegen.pareto import simulate_design
+    prm, d = low_voltage
+    m = simulate_design(prm, d, R.iso8608("C", 30.0, 60.0, 0), R.bump(prm))
+    assert m["voltage_saturation_fraction"] < 0.005
+    e = d.extra
+    assert e["rms_body_acc_wk_predicted"] == pytest.approx(m["rms_body_acc_wk"], rel=0.05)
+    assert e["rms_body_acc_wk_predicted_current_loop"] == pytest.approx(m["rms_body_acc_wk"], rel=0.05)
+    assert e["avg_power_regen_w_predicted_current_loop"] == pytest.approx(m["avg_power_regen_w"], rel=0.05)
+    assert m["avg_power_regen_w"] > 3.0  # a point that recovers power, so the relative check means something
+    assert e["rms_voltage_predicted_v"] <= 12.0 * (1 + 1e-3)
+
+
+def test_comfort_constraints_hold_on_the_recovered_controller():
+    prm = _prm(min_power_w=5.0)
+    d = synthesize_cached(prm, "S1", "comfort")
+    # the LMI bound is conservative: the verified (Lyapunov) power meets the demand
+    assert d.extra["avg_power_regen_w_predicted"] >= 5.0 - 1e-3
+    assert d.extra["rms_voltage_predicted_v"] <= prm.design.comfort.voltage_rms_max * (1 + 1e-3)
+    best = synthesize_cached(_prm(), "S1", "comfort")
+    assert best.extra["avg_power_regen_w_predicted"] < 5.0  # the constraint was active
+    assert best.extra["rms_body_acc_wk_predicted"] < d.extra["rms_body_acc_wk_predicted"]
+
+
+def test_power_demand_above_the_road_input_is_refused():
+    from codegen.errors import ConfigError
+    with pytest.raises(ConfigError, match="design.comfort.min_power_w"):
+        synthesize_cached(_prm(min_power_w=50.0), "S1", "comfort")
+
+
+def test_balanced_truncation_error_bound_and_reverified_loop():
+    """Reduced controller: the stable part obeys the balanced-truncation bound
+    ||K - Kr||_inf <= 2 sum(discarded Hankel singular values); the reduced loop is verified again."""
+    from codegen.synthesis.verify import hinf_norm
+    full = synthesize_cached(_prm(), "S1", "comfort")
+    n = full.extra["controller_order"]["after"]
+    k = full.controller
+    red, hsv = C.hankel_and_reduce(k, n - 2)
+    assert red.A.shape[0] == n - 2 and hsv.size == n  # every pole of this controller is stable
+    # error system K - Kr (both stable)
+    A = np.block([[k.A, np.zeros((n, n - 2))], [np.zeros((n - 2, n)), red.A]])
+    B = np.vstack([k.B, red.B])
+    Ce = np.hstack([k.C, -red.C])
+    err, _ = hinf_norm(A, B, Ce, k.D - red.D)
+    assert err <= 2 * hsv[n - 2:].sum() * (1 + 1e-6)
+    d = synthesize_cached(_prm(reduced_order=n - 2), "S1", "comfort")
+    assert d.extra["controller_order"] == {"before": n, "after": n - 2}
+    assert d.controller.A.shape[0] == n - 2
+    assert d.extra["rms_body_acc_wk_predicted"] == pytest.approx(full.extra["rms_body_acc_wk_predicted"], rel=0.02)
+    assert d.to_json()["min_damping_ratio"] >= 0.05
+
+
+def test_synth_comfort_json_has_the_keys_of_the_other_modes(capsys):
+    assert main(["synth", "--scheme", "S1", "--mode", "paper", "--json"]) == 0
+    paper = json.loads(capsys.readouterr().out)
+    assert main(["synth", "--scheme", "S1", "--mode", "comfort", "--json"]) == 0
+    comfort = json.loads(capsys.readouterr().out)
+    assert set(paper) <= set(comfort)
+    for key in ("rms_body_acc_wk_predicted", "avg_power_regen_w_predicted", "controller_order"):
+        assert key in comfort
+    assert set(comfort["controller_order"]) == {"before", "after"}
+    assert comfort["min_damping_ratio"] >= 0.05
+    # W_k RMS better than the open-circuit car's, on the same Lyapunov model
+    assert comfort["rms_body_acc_wk_predicted"] < C.comfort_statistics(P.load(None), None).rms_body_acc_wk
