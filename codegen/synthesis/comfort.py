@@ -470,11 +470,13 @@ def max_power_bound(params: Params) -> float:
     return params.vehicle.ku * road_intensity(params) / 2
 
 
-def synthesize_comfort(params: Params, scheme: str):
+def synthesize_comfort(params: Params, scheme: str) -> dict:
     """Comfort-mode design (module docstring): LMIs, recovery, order reduction, verification.
 
-    Returns a :class:`~codegen.synthesis.design.Design` with mode "comfort"; its ``extra`` holds
-    the Lyapunov predictions (ideal current loop, full W_k): ``rms_body_acc_wk_predicted`` (m/s^2),
+    Returns the fields of a :class:`~codegen.synthesis.design.Design` with mode "comfort" (which
+    :func:`codegen.synthesis.design.synthesize` builds from them): ``rho``, ``gamma``,
+    ``controller``, ``verification``, ``solver``, ``split_condition``, ``notes``, ``extra``. ``extra``
+    holds the Lyapunov predictions (ideal current loop, full W_k): ``rms_body_acc_wk_predicted`` (m/s^2),
     ``avg_power_regen_w_predicted`` (W), ``rms_voltage_predicted_v`` (V) and ``controller_order``
     (before/after reduction).
 
@@ -484,8 +486,6 @@ def synthesize_comfort(params: Params, scheme: str):
     InfeasibleDesign : the LMIs have no solution (e.g. a power demand no controller meets).
     VerificationError : the recovered (or reduced) controller misses what the LMIs promised.
     """
-    from ..current_loop import design_current_loop
-    from .design import MODE_GUARANTEES, Design, _solver_info
     from .verify import verify
     ds, cw = params.design, params.design.comfort
     pmax = max_power_bound(params)
@@ -498,7 +498,7 @@ def synthesize_comfort(params: Params, scheme: str):
     aug = augmented_plant(params, scheme, cw, cw.wk_design_order)
     pr = ds.pole_region
     zeta_req = math.cos(math.radians(pr.sector_angle_deg)) if pr.sector_angle_deg > 0 else 0.0
-    notes = [MODE_GUARANTEES["comfort"]]
+    notes = []
     # The damping sector shares X, Y with the H2 channels and costs comfort through that alone
     # (docs/design-notes.md#comfort-energy-design); the requirement itself is checked exactly on the
     # recovered loop, so the sector LMI is imposed only when the loop designed without it misses it.
@@ -573,6 +573,8 @@ def synthesize_comfort(params: Params, scheme: str):
             "avg_power_identity_w": st.avg_power_identity_w,
         },
     }
-    return Design(params=params, scheme=scheme, mode="comfort", rho=rho, gamma=gamma, controller=ctrl,
-                  verification=ver, current_loop=design_current_loop(params), solver=_solver_info(lm.sol),
-                  split_condition=cond, envelope=None, notes=tuple(notes), extra=extra)
+    sol = lm.sol
+    return {"rho": rho, "gamma": gamma, "controller": ctrl, "verification": ver,
+            "solver": {"name": sol.solver, "status": sol.status, "solve_time_s": sol.solve_time_s,
+                       "max_lmi_residual": sol.max_residual},
+            "split_condition": cond, "notes": tuple(notes), "extra": extra}

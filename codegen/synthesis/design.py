@@ -165,7 +165,9 @@ def synthesize(params: Params, scheme: str, mode: str | None = None, *,
         if design_envelope:
             raise ConfigError("--design-envelope", True, "allowed only with --mode rigorous")
         from .comfort import synthesize_comfort
-        return synthesize_comfort(params, scheme)
+        f = synthesize_comfort(params, scheme)
+        return Design(params=params, scheme=scheme, mode=mode, current_loop=design_current_loop(params),
+                      envelope=None, **{**f, "notes": (MODE_GUARANTEES[mode], *f["notes"])})
     ds = params.design
     p = plant(params, scheme)
     sp: ScaledPlant = scale_plant(p, scaling_for(params))
