@@ -36,7 +36,7 @@ from .errors import ConfigError
 
 STAMP = ".gen-controller-output"      # the file that makes a folder the tool's output
 STAMP_FORMAT = "gen-controller-output/1"
-KINDS = ("emit", "generate", "report", "can-demo")
+KINDS = ("emit", "generate", "report", "can-demo", "pareto")
 # the file name each kind used to be recognised by (callers still pass these as ``marker``)
 _LEGACY_MARKERS = {"manifest.json": "emit", "report.md": "report", "summary.json": "can-demo"}
 _STRAY_TAGS = ("new", "old", "probe", "tmp")

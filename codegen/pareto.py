@@ -29,6 +29,7 @@ import numpy as np
 from .errors import ConfigError
 from .params import Params, override
 
+ROADS = ("iso8608",)      # the road kinds a front is designed for (white road velocity)
 MAX_POWER_WEIGHT = 1.0  # m^2/s^4/W: the loss term (~30 W) then outweighs comfort (~0.5 m^2/s^4) 60-fold
 TOP = 0.97                # fraction of [P_lo, P_hi] spanned (the last 3 % are numerically delicate)
 CSV_COLUMNS = ("index", "min_power_w", "energy_weight", "rms_body_acc_wk", "rms_body_acc",
@@ -242,10 +243,22 @@ def figure_png(front: dict) -> bytes:
     return buf.getvalue()
 
 
+def _finite(o):
+    """``o`` with numpy values as Python ones and non-finite floats as None (strict JSON)."""
+    if hasattr(o, "tolist") and not isinstance(o, (str, bytes)):
+        o = o.tolist()
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
 def files(front: dict) -> dict[str, bytes]:
     """{name: bytes} of the output folder: pareto.json, pareto.csv, pareto.png."""
-    from .cli.output import finite_json
-    clean, _ = finite_json(front)
+    clean = _finite(front)
     return {"pareto.json": (json.dumps(clean, indent=1, allow_nan=False) + "\n").encode(),
             "pareto.csv": csv_text(front).encode(), "pareto.png": figure_png(front)}
 

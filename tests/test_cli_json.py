@@ -315,6 +315,25 @@ def test_can_node_json(tmp_path):
     assert obj["report"]["cycles"] == 0 and obj["written"] == []
 
 
+@pytest.mark.slow
+def test_pareto_json(tmp_path):
+    """Two front points on 2 s of road: the issue's object, metrics from the SIL runs, the files."""
+    out = tmp_path / "front"
+    obj = run_json("pareto", "--points", "2", "--duration", "2", "--out", str(out))
+    assert {"road", "points", "passive", "paper"} <= set(obj)
+    assert obj["road"]["class"] == "C" and obj["road"]["duration_s"] == 2.0
+    assert len(obj["points"]) == 2 and set(obj["paper"]) == {"S1", "S2", "S3"}
+    for p in obj["points"]:
+        assert {"weights", "rms_body_acc_wk", "rms_body_acc", "avg_power_regen_w", "peak_stroke_ratio_bump",
+                "constraints_ok_bump", "voltage_saturation_fraction", "controller"} <= set(p)
+        assert set(p["controller"]) == {"A", "B", "C", "D"}
+    # sorted by recovered power; the second point is the high-power end
+    assert obj["points"][0]["avg_power_regen_w_predicted"] < obj["points"][1]["avg_power_regen_w_predicted"]
+    files = assert_written(obj, out)
+    assert {"pareto.json", "pareto.csv", "pareto.png"} <= set(files)
+    assert json.loads((out / "pareto.json").read_text())["points"] == obj["points"]
+
+
 def test_every_subcommand_has_json():
     """No subcommand without --json (a new one must add it, and a test above)."""
     import argparse
@@ -334,5 +353,5 @@ def test_every_subcommand_has_json():
         names.append(name)
         assert any("--json" in a.option_strings for a in p._actions), f"`{name}` has no --json option"
     tested = {"config show", "config schema", "synth", "simulate", "emit", "generate", "check", "report",
-              "can-demo", "can-node", "fmu", "robust", "campaign"}
+              "can-demo", "can-node", "fmu", "robust", "campaign", "pareto"}
     assert set(names) <= tested, f"subcommands without a --json test here: {set(names) - tested}"

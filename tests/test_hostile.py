@@ -296,6 +296,15 @@ CASES = [
     ("save-symlink", ["synth", "--scheme", "S1", "--save", "lk"], _link("lk", "precious.txt"), "--save", None),
     # ---- robustness analysis: a grid of 100000^6 points must be refused, not started ----------
     ("robust-grid-huge", ["robust", "--scheme", "S1", "--mode", "paper", "--grid", "100000"], None, "--grid", None),
+    # ---- comfort mode and the Pareto front: weights, point counts, power demands -----------------
+    ("pareto-negative-weight", ["pareto", "--config", "c.toml"], _w("c.toml", "[design.comfort]\nenergy_weight = -1.0\n"),
+     "design.comfort.energy_weight", None),
+    ("pareto-points-zero", ["pareto", "--points", "0"], None, "--points", None),
+    ("pareto-power-above-road-input", ["pareto", "--min-power", "100"], None, "--min-power", None),
+    ("pareto-power-no-design-reaches", ["pareto", "--min-power", "35", "--points", "2", "--duration", "1"], None,
+     "--min-power", None),
+    ("synth-comfort-power-unreachable", ["synth", "--scheme", "S1", "--mode", "comfort", "--config", "c.toml"],
+     _w("c.toml", "[design.comfort]\nmin_power_w = 60.0\n"), "design.comfort.min_power_w", None),
 ]
 
 

@@ -27,6 +27,7 @@ COMMANDS = {
     "robust": "robust",
     "campaign": "campaign",
     "fmu": "fmu",
+    "pareto": "pareto",
 }
 
 

@@ -1,0 +1,84 @@
+"""`gen-controller pareto`: the comfort-energy Pareto front of comfort-mode designs, each verified and
+simulated with its generated C (SIL) on an ISO 8608 road and on the paper's bump (codegen.pareto)."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import add_config_argument
+from .options import ISO_CLASSES, SCHEMES, Choices, add_choice, add_json_argument
+
+PARETO_ROADS = Choices("codegen.pareto:ROADS")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pareto", help="comfort-energy Pareto front (comfort-mode designs, SIL of the "
+                                      "generated C): pareto.json, pareto.csv, pareto.png")
+    add_choice(p, "--scheme", SCHEMES, "scheme label of the designs, one of %(choices)s (default S1)",
+               default="S1")
+    add_choice(p, "--road", PARETO_ROADS, "design and evaluation road, one of %(choices)s (default iso8608)",
+               default="iso8608")
+    add_choice(p, "--class", ISO_CLASSES, "ISO 8608 class, one of %(choices)s (default: road.iso_class)",
+               dest="iso_class")
+    p.add_argument("--speed", type=float, metavar="KMH", help="speed in km/h (default: road.speed_kmh)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: road.duration)")
+    p.add_argument("--seed", type=int, help="road seed (default: road.seed)")
+    p.add_argument("--points", type=int, default=8, metavar="N", help="designs on the front (default 8)")
+    p.add_argument("--min-power", type=float, metavar="W",
+                   help="lowest recovered power of the front in W (default: that of the best-comfort design)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="dask.distributed local workers for the points (default 1: in process)")
+    p.add_argument("--out", default="pareto", metavar="DIR", help="output directory (default ./pareto)")
+    add_config_argument(p)
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from .. import params as P
+    from ..budget import check_budget
+    from ..errors import ConfigError
+    from ..fsutil import check_output_dir
+    from .output import Run
+
+    run = Run("pareto", args.json)
+    with run.phase("load"):
+        prm = P.load(args.config)
+        from ..pareto import _check_points, road_params
+        _check_points(args.points)
+        if isinstance(args.workers, bool) or not 1 <= args.workers <= 64:
+            raise ConfigError("--workers", args.workers, "allowed an integer in [1, 64]")
+        prm = road_params(prm, args.iso_class, args.speed, args.duration, args.seed)
+        if args.min_power is not None:
+            from ..synthesis.comfort import max_power_bound
+            import math
+            pin = max_power_bound(prm)
+            if not math.isfinite(args.min_power) or args.min_power >= pin:
+                raise ConfigError("--min-power", args.min_power, f"allowed below {pin:.4g} W, the average "
+                                  "power the road puts into the car (no design recovers more)")
+        rate = prm.sampling.rate_lower
+        check_budget(int(round(prm.road.duration * rate)), "--duration", prm.road.duration, rate)
+        check_output_dir(args.out, "--out", kind="pareto")  # before minutes of designs
+    from .. import pareto
+    from ..fsutil import atomic_write_tree
+    show = None
+    if sys.stderr.isatty() and not args.json:
+        def show(k, n, what):
+            bar = "#" * int(round(30 * k / n))
+            sys.stderr.write(f"\rpareto {what:<22} [{bar:<30}] {k}/{n}" + ("\n" if k >= n else ""))
+            sys.stderr.flush()
+    with run.phase("sweep", show=False):
+        front = pareto.sweep(prm, scheme=args.scheme, points=args.points, min_power=args.min_power,
+                             workers=args.workers, progress=show)
+    with run.phase("write"):
+        files = pareto.files(front)
+        atomic_write_tree(args.out, files, kind="pareto")
+    run.wrote_tree(args.out, files)
+    s = pareto.summary(front)
+    text = (f"{len(front['points'])} points; best W_k RMS {s['best']['rms_body_acc_wk']:.4f} m/s^2 "
+            f"({100 * s['best_vs_passive']:+.1f} % vs passive {s['passive_wk']:.4f}) at "
+            f"{s['best']['avg_power_regen_w']:.2f} W; wrote {args.out}/pareto.json, .csv, .png")
+    run.finish(front, text)
+    return 0
