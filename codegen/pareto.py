@@ -279,3 +279,69 @@ def summary(front: dict) -> dict:
             "at_s1_power_vs_s1": rel(at_s1["rms_body_acc_wk"], s1["rms_body_acc_wk"]) if at_s1 else None,
             "at_zero_power": at_0,
             "at_zero_power_vs_passive": rel(at_0["rms_body_acc_wk"], pas) if at_0 else None}
+
+
+def wk_on_front(front: dict, power_w: float) -> float | None:
+    """W_k RMS of the simulated front at a recovered power (W): linear interpolation between the
+    points sorted by simulated power, over its lower envelope; None outside the front's range."""
+    pts = sorted((p["avg_power_regen_w"], p["rms_body_acc_wk"]) for p in front["points"])
+    if not pts or power_w < pts[0][0] or power_w > pts[-1][0]:
+        return None
+    env: list[tuple[float, float]] = []
+    for pw, wk in reversed(pts):  # from the high-power end: keep points that improve comfort
+        if not env or wk < env[-1][1]:
+            env.append((pw, wk))
+    env.reverse()
+    xs, ys = [e[0] for e in env], [e[1] for e in env]
+    if power_w <= xs[0]:
+        return ys[0]
+    return float(np.interp(power_w, xs, ys))
+
+
+def markdown(front: dict, figure: str = "comfort_energy.png") -> str:
+    """The report section "Comfort versus energy": sentences with numbers and the point table."""
+    s = summary(front)
+    pas, rd = s["passive_wk"], front["road"]
+    L = ["## Comfort versus energy", "",
+         f"`--mode comfort` designs (docs/design-notes.md#comfort-energy-design) on ISO 8608 class {rd['class']} at "
+         f"{rd['speed_kmh']:g} km/h, swept over recovered power (epsilon constraint) with the RMS winding "
+         f"voltage at most {front['bounds']['voltage_rms_max_v']} V (ideal current loop); every point emitted "
+         f"as float C and simulated in the two-layer loop (SIL) for {rd['duration_s']:g} s, seed {rd['seed']}. "
+         f"W_k is ISO 2631-1; power is the recovered power with the physical sign.", ""]
+    for name in ("S1", "S2", "S3"):
+        r = front["paper"][name]
+        wk, pw = r["rms_body_acc_wk"], r["avg_power_regen_w"]
+        on = wk_on_front(front, pw)
+        vs_front = (f"the front reaches {on:.3f} m/s^2 at that power ({100 * (on / wk - 1):+.1f} %)"
+                    if on is not None else "outside the front's power range")
+        L.append(f"- {name} (paper mode): W_k RMS {wk:.3f} m/s^2 at {pw:.2f} W, "
+                 f"{100 * (wk / pas - 1):+.1f} % against passive ({pas:.3f} m/s^2); {vs_front}.")
+    b = s["best"]
+    L.append(f"- Best comfort on the front: {b['rms_body_acc_wk']:.3f} m/s^2 "
+             f"({100 * s['best_vs_passive']:+.1f} % against passive) at {b['avg_power_regen_w']:.2f} W, voltage "
+             f"saturated {100 * b['voltage_saturation_fraction']:.1f} % of the time, bump constraints "
+             f"{'met' if b['constraints_ok_bump'] else 'violated'} (peak stroke ratio {b['peak_stroke_ratio_bump']:.3f}).")
+    if s["at_zero_power"] is not None:
+        z = s["at_zero_power"]
+        L.append(f"- Best comfort at >= 0 W: {z['rms_body_acc_wk']:.3f} m/s^2 at {z['avg_power_regen_w']:.2f} W "
+                 f"({100 * s['at_zero_power_vs_passive']:+.1f} % against passive).")
+    if s["at_s1_power"] is not None:
+        z = s["at_s1_power"]
+        L.append(f"- Best comfort at >= S1's power ({s['s1']['avg_power_regen_w']:.2f} W): "
+                 f"{z['rms_body_acc_wk']:.3f} m/s^2 at {z['avg_power_regen_w']:.2f} W "
+                 f"({100 * s['at_s1_power_vs_s1']:+.1f} % against S1).")
+    L.append("- Why not more: the supply (48 V, L = 0.3 H) limits the force at the 4-8 Hz band where W_k "
+             "peaks; recovered power is the road's input ku q / 2 "
+             f"({rd['power_input_w']:.1f} W) minus the damper's and the winding's losses, so recovering power "
+             "means less suspension velocity, i.e. less isolation.")
+    L += ["", "| point | demanded power (W) | W_k RMS (m/s^2) | predicted | recovered (W) | predicted (W) | "
+              "voltage saturation | bump peak stroke | bump ok | order |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for i, p in enumerate(front["points"]):
+        dm = p["weights"]["min_power_w"]
+        L.append(f"| {i} | {'-' if dm is None else f'{dm:.2f}'} | {p['rms_body_acc_wk']:.4f} | "
+                 f"{p['rms_body_acc_wk_predicted']:.4f} | {p['avg_power_regen_w']:.2f} | "
+                 f"{p['avg_power_regen_w_predicted']:.2f} | {100 * p['voltage_saturation_fraction']:.1f} % | "
+                 f"{p['peak_stroke_ratio_bump']:.3f} | {'yes' if p['constraints_ok_bump'] else 'no'} | "
+                 f"{p['controller_order']['after']} |")
+    L += ["", f"![{figure}]({figure})", ""]
+    return "\n".join(L)

@@ -31,6 +31,7 @@ from .simulate import controllers, progress_bar, simulate
 PAPER_POWER_W = {"S1": 80.64, "S2": 10.07, "S3": 1.78}
 PAPER_CONSTRAINTS = {"passive": False, "S1": True, "S2": True, "S3": False}
 PAPER_SCHEMES = ("S1", "S2", "S3")
+COMFORT_FRONT_POINTS = 6  # designs on the report's comfort-energy front (each ~5-10 s with its SIL runs)
 COLORS = {"passive": "0.45", "passive-short": "tab:brown", "S1": "tab:blue", "S2": "tab:green",
           "S3": "tab:red", "S1 rigorous": "tab:purple", "S2 rigorous": "tab:olive",
           "S3 rigorous": "tab:pink"}
@@ -419,12 +420,17 @@ def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     files["road_psd.png"] = fig_road_psd(res["road_obj"], params)
     files["powers.png"] = fig_powers(res["road"])
     files["tradeoff.png"] = fig_tradeoff(res["road"])
+    # comfort versus energy: a short front of comfort-mode designs (SIL), codegen.pareto
+    from . import pareto
+    front = pareto.sweep(params, points=COMFORT_FRONT_POINTS)
+    files["comfort_energy.png"] = pareto.figure_png(front)
     figs = sorted(files)
-    files["report.md"] = markdown(params, res, figs).encode()
+    files["report.md"] = (markdown(params, res, figs) + "\n" + pareto.markdown(front)).encode()
     dump = {key: [{"label": r.label, "mode": r.mode, "road": r.road, **r.metrics} for r in res[key]]
             for key in ("bump", "road", "envelope")}
     dump["skipped"] = res["skipped"]
     dump["paper_power_w"] = PAPER_POWER_W
+    dump["comfort_front"] = pareto._finite(front)
     files["metrics.json"] = (json.dumps(dump, indent=2, default=float) + "\n").encode()
     return files
 

@@ -11,7 +11,8 @@ from codegen.cli import main
 from codegen.fsutil import stamp_bytes
 
 FIGURES = ("bump_body_acc.png", "bump_stroke_ratio.png", "bump_tyre_load_ratio.png", "bump_force.png",
-           "bump_current.png", "road_time.png", "road_psd.png", "powers.png", "tradeoff.png")
+           "bump_current.png", "road_time.png", "road_psd.png", "powers.png", "tradeoff.png",
+           "comfort_energy.png")
 
 
 def _png_size(data: bytes) -> tuple[int, int]:
@@ -39,7 +40,8 @@ def test_report_end_to_end(tmp_path, capsys):
         assert w >= 600 and h >= 400, f
     md = (out / "report.md").read_text()
     for needle in ("80.64", "10.07", "1.78", "eq. (25)", "docs/design-notes.md#road-roughness", "docs/design-notes.md#recovered-power-sign", "paper", "rigorous",
-                   "hits the bump stop", "ISO 8608 class C"):
+                   "hits the bump stop", "ISO 8608 class C", "## Comfort versus energy",
+                   "docs/design-notes.md#comfort-energy-design", "against passive"):
         assert needle in md, needle
     data = json.loads((out / "metrics.json").read_text())
     labels = [r["label"] for r in data["bump"]]
@@ -48,6 +50,8 @@ def test_report_end_to_end(tmp_path, capsys):
     assert not bump["passive"]["constraints_ok"]              # the paper's claim
     road = {r["label"]: r for r in data["road"]}
     assert all(r["duration_s"] == pytest.approx(4.0) for r in road.values())
+    front = data["comfort_front"]
+    assert len(front["points"]) == 6 and set(front["paper"]) == {"S1", "S2", "S3"}
     # rigorous designs on the bump they guarantee: the guarantee holds in simulation
     assert data["envelope"] and all(r["constraints_ok"] for r in data["envelope"])
 
