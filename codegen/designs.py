@@ -70,6 +70,9 @@ def synthesis_inputs(params) -> dict:
     without ``design.mode`` (only the default choice of mode; the file records its own ``mode``)."""
     out = {name: asdict(getattr(params, name)) for name in SYNTHESIS_SECTIONS}
     out["design"].pop("mode", None)
+    # design.comfort is read by --mode comfort only; a comfort design is verified again for the
+    # configured params whenever it is loaded (codegen.synthesis.from_controller)
+    out["design"].pop("comfort", None)
     return out
 
 

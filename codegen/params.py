@@ -153,9 +153,10 @@ class Comfort:
         2, 8, doc="states of the W_k approximation used in the design: 2 (second-order gain fit), 4 "
                   "(a-v transition and upward step), 6 (+ 0.4 Hz high-pass) or 8 (full); the "
                   "verification always uses 8"))
-    reduced_order: int = field(default=0, metadata=_int(
-        0, 64, doc="balanced truncation of the controller to this many states (0: no reduction); "
-                   "the reduced closed loop is verified again"))
+    reduced_order: int = field(default=6, metadata=_int(
+        0, 64, doc="balanced truncation of the controller to at most this many states (0: no "
+                   "reduction); the reduced closed loop is verified again. 6: the default design's 8 "
+                   "states lose two with Hankel singular values below 3e-4 of the largest"))
 
 
 @dataclass(frozen=True)

@@ -129,8 +129,9 @@ def test_balanced_truncation_error_bound_and_reverified_loop():
     """Reduced controller: the stable part obeys the balanced-truncation bound
     ||K - Kr||_inf <= 2 sum(discarded Hankel singular values); the reduced loop is verified again."""
     from codegen.synthesis.verify import hinf_norm
-    full = synthesize_cached(_prm(), "S1", "comfort")
+    full = synthesize_cached(_prm(reduced_order=0), "S1", "comfort")
     n = full.extra["controller_order"]["after"]
+    assert n == full.extra["controller_order"]["before"] == 8  # 4 car + 1 input + 2 W_k + 1 input filter
     k = full.controller
     red, hsv = C.hankel_and_reduce(k, n - 2)
     assert red.A.shape[0] == n - 2 and hsv.size == n  # every pole of this controller is stable
@@ -140,8 +141,8 @@ def test_balanced_truncation_error_bound_and_reverified_loop():
     Ce = np.hstack([k.C, -red.C])
     err, _ = hinf_norm(A, B, Ce, k.D - red.D)
     assert err <= 2 * hsv[n - 2:].sum() * (1 + 1e-6)
-    d = synthesize_cached(_prm(reduced_order=n - 2), "S1", "comfort")
-    assert d.extra["controller_order"] == {"before": n, "after": n - 2}
+    d = synthesize_cached(_prm(), "S1", "comfort")  # the default reduces to 6 states
+    assert d.extra["controller_order"] == {"before": n, "after": 6} and n - 2 == 6
     assert d.controller.A.shape[0] == n - 2
     assert d.extra["rms_body_acc_wk_predicted"] == pytest.approx(full.extra["rms_body_acc_wk_predicted"], rel=0.02)
     assert d.to_json()["min_damping_ratio"] >= 0.05

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 390; sampled closed loop max |z| = 0.996110
  * Precision : float (target host)
- * Inputs    : sha256 8a34ee4031b78f6a35f45e7e5de1a2668168210a5e9a529255f1e40fbcc2186e
+ * Inputs    : sha256 4d06d609b5ba5d9b29753ea6d8d868f39f7a01a90c734307b1fd1a80ca0a7106
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
