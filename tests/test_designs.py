@@ -54,6 +54,7 @@ def test_packaged_designs_are_the_recorded_controllers(scheme):
     prm = P.load(None)
     sections = {k: asdict(getattr(prm, k)) for k in ("vehicle", "motor", "limits", "bump", "design")}
     del sections["design"]["mode"]               # the default mode is not an input of a given mode's LMIs
+    del sections["design"]["comfort"]            # read by --mode comfort only
     blob = json.dumps(sections, sort_keys=True, separators=(",", ":"))
     assert doc["synthesis_inputs_sha256"] == hashlib.sha256(blob.encode()).hexdigest()
     assert doc["rho_m2_s"] == pytest.approx(prm.rho, rel=1e-12)
