@@ -209,6 +209,30 @@ def _scaling(params: Params, nw: int) -> tuple[np.ndarray, float, np.ndarray]:
 
 # ---- LMI problem ----------------------------------------------------------------------------
 
+SOLVER_TOLERANCE = 1e-8  # clarabel gap/feasibility: 36 iterations instead of 150 at 1e-9 for 0.15 % of W_k
+
+
+class _ComfortProblem(_Problem):
+    """:class:`~codegen.synthesis.lmi._Problem` solved at :data:`SOLVER_TOLERANCE`: the comfort LMIs
+    take ~150 interior-point iterations to 1e-9 and ~36 to 1e-8, for a verified W_k RMS 0.15 % higher
+    (the verification is exact whatever the solver's accuracy)."""
+
+    def solve(self, objective, solver: str) -> tuple[str, float]:
+        if solver != "clarabel":
+            return super().solve(objective, solver)
+        import warnings
+        cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd]
+        prob = cp.Problem(cp.Minimize(objective), cons)
+        t0 = time.perf_counter()
+        tol = SOLVER_TOLERANCE
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, max_iter=300)
+        except cp.error.SolverError as exc:
+            return f"solver_error: {exc}".splitlines()[0], time.perf_counter() - t0
+        return str(prob.status), time.perf_counter() - t0
+
 @dataclass
 class ComfortLmi:
     """What the LMIs returned (scaled variables in ``sol``) and the bounds per channel."""
@@ -229,8 +253,8 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
     sp = ScaledPlant(A=Ti @ aug.A @ Tx, B1=Ti @ aug.B1, B2=Ti @ aug.B2 * su, C1=aug.Chinf @ Tx,
                      D11=np.zeros((aug.Chinf.shape[0], 1)), D12=aug.Dhinf * su, C2=aug.C2 @ Tx,
                      D22=aug.D22 * su, Cy=Tyi @ aug.Cy @ Tx, scaling=Scaling(Tx=Tx, su=su, Ty=Ty))
-    pb = _Problem(sp, ds.lmi_margin)
-    pb.coupling()
+    pb = _ComfortProblem(sp, ds.lmi_margin)
+    # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI
     pb.stability()          # P^-1 >= covariance (B1 carries sqrt(q): unit-intensity white input)
     n = sp.A.shape[0]
     I = np.eye(n)
