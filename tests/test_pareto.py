@@ -1,0 +1,59 @@
+"""codegen.pareto without the solver: interpolation on the front, the acceptance summary, the CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import pytest
+
+from codegen import pareto
+
+
+def _front():
+    pt = lambda pw, wk, **kw: {"avg_power_regen_w": pw, "rms_body_acc_wk": wk, "rms_body_acc": wk * 1.2,
+                               "avg_power_regen_w_predicted": pw + 1, "rms_body_acc_wk_predicted": wk,
+                               "peak_stroke_ratio_bump": 0.8, "constraints_ok_bump": True,
+                               "voltage_saturation_fraction": 0.01, "rms_stroke_m": 0.01,
+                               "weights": {"min_power_w": None if pw < 0 else pw, "energy_weight": 0.0},
+                               "controller_order": {"before": 8, "after": 6}, **kw}
+    return {"points": [pt(-2.0, 0.60), pt(0.5, 0.61), pt(5.0, 0.65), pt(11.0, 0.72), pt(12.0, 0.80),
+                       pt(3.0, 0.70)],  # the last one is dominated (worse and less power than 5 W)
+            "passive": {"passive": {"rms_body_acc_wk": 0.644, "avg_power_regen_w": 0.0}},
+            "paper": {"S1": {"rms_body_acc_wk": 0.747, "avg_power_regen_w": 10.9}}}
+
+
+def test_wk_on_front_interpolates_the_non_dominated_points():
+    f = _front()
+    assert pareto.wk_on_front(f, 8.0) == pytest.approx(0.65 + (0.72 - 0.65) * 3.0 / 6.0)
+    assert pareto.wk_on_front(f, 3.0) == pytest.approx(0.61 + (0.65 - 0.61) * 2.5 / 4.5)  # not 0.70
+    assert pareto.wk_on_front(f, 20.0) is None and pareto.wk_on_front(f, -5.0) is None
+
+
+def test_summary_numbers():
+    s = pareto.summary(_front())
+    assert s["best"]["rms_body_acc_wk"] == 0.60
+    assert s["best_vs_passive"] == pytest.approx(0.60 / 0.644 - 1)
+    assert s["at_s1_power"]["rms_body_acc_wk"] == 0.72            # best with >= 10.9 W
+    assert s["at_s1_power_vs_s1"] == pytest.approx(0.72 / 0.747 - 1)
+    assert s["at_zero_power"]["rms_body_acc_wk"] == 0.61          # best with >= 0 W
+    assert s["at_zero_power_vs_passive"] == pytest.approx(0.61 / 0.644 - 1)
+
+
+def test_csv_has_one_row_per_point():
+    rows = list(csv.DictReader(io.StringIO(pareto.csv_text(_front()))))
+    assert len(rows) == 6 and tuple(rows[0]) == pareto.CSV_COLUMNS
+    assert rows[0]["min_power_w"] == "" and float(rows[2]["min_power_w"]) == 5.0
+    assert rows[3]["controller_order"] == "6"
+
+
+def test_points_and_power_demands_refused_before_any_design():
+    from codegen import params as P
+    from codegen.errors import ConfigError
+    prm = P.load(None)
+    with pytest.raises(ConfigError, match="--points"):
+        pareto.sweep(prm, points=0)
+    with pytest.raises(ConfigError, match="--min-power"):
+        pareto.sweep(prm, points=3, min_power=42.2)  # above ku q / 2 = 42.11 W
+    with pytest.raises(ConfigError, match="--class"):
+        pareto.road_params(prm, iso_class="Z")
