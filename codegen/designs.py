@@ -73,6 +73,8 @@ def synthesis_inputs(params) -> dict:
     # design.comfort is read by --mode comfort only; a comfort design is verified again for the
     # configured params whenever it is loaded (codegen.synthesis.from_controller)
     out["design"].pop("comfort", None)
+    if not out["design"].get("supply", {}).get("enabled", True):
+        out["design"].pop("supply")  # off: it does not enter the synthesis (digests stay as before)
     return out
 
 

@@ -305,6 +305,15 @@ CASES = [
      "--min-power", None),
     ("synth-comfort-power-unreachable", ["synth", "--scheme", "S1", "--mode", "comfort", "--config", "c.toml"],
      _w("c.toml", "[design.comfort]\nmin_power_w = 60.0\n"), "design.comfort.min_power_w", None),
+    # ---- supply-aware design (design.supply): bad values and an infeasible demand --------------
+    ("supply-negative-margin", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\nvoltage_margin = -0.1\n"), "design.supply.voltage_margin", None),
+    ("supply-target-zero", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 0\n"), "design.supply.target_saturation", None),
+    ("supply-target-one", ["simulate", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 1.0\n"), "design.supply.target_saturation", None),
+    ("supply-infeasible", ["synth", "--scheme", "S1", "--supply-aware", "--config", "c.toml"],
+     _w("c.toml", "[design.supply]\ntarget_saturation = 1e-9\n"), "design.supply", None),
 ]
 
 

@@ -49,6 +49,7 @@ def test_report_end_to_end(tmp_path, capsys):
     bump = {r["label"]: r for r in data["bump"]}
     assert not bump["passive"]["constraints_ok"]              # the paper's claim
     road = {r["label"]: r for r in data["road"]}
+    # duration = n steps x h with h = 1e-4: a few ulps; approx's default rel 1e-6 is slack only
     assert all(r["duration_s"] == pytest.approx(4.0) for r in road.values())
     front = data["comfort_front"]
     assert len(front["points"]) == 6 and set(front["paper"]) == {"S1", "S2", "S3"}

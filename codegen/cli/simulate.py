@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
-from .options import ISO_CLASSES, RENDER_MODES, ROADS, SIM_SCHEMES, add_choice, add_json_argument
+from .options import (ISO_CLASSES, RENDER_MODES, ROADS, SIM_SCHEMES, add_choice, add_json_argument,
+                      add_supply_argument, with_supply)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--substeps", type=int, default=1,
                    help="plant steps per lower-loop sample (default: %(default)s, at most 1000); a run over the "
                         "memory budget (2 GiB, $GEN_CONTROLLER_MEMORY_BUDGET_MB) is refused before it starts")
+    add_supply_argument(p)
     add_config_argument(p)
     add_json_argument(p)
     p.add_argument("--csv", metavar="FILE", help="write the time series to FILE (atomically); "
@@ -152,6 +154,18 @@ def _check_cheap_options(args: argparse.Namespace, prm) -> None:
         check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
 
 
+def _predicted_voltage(prm, args: argparse.Namespace, design, mode: str) -> dict:
+    """Predicted RMS voltage and saturation fraction of the simulated design on the simulated ISO
+    road (closed-loop covariance, ideal current loop, Gaussian: docs/design-notes.md#supply-aware-design)."""
+    from ..designs import design_for
+    from ..synthesis.supply import voltage_statistics
+    d = design if design is not None else design_for(prm, args.scheme, mode, args.design_envelope)
+    st = voltage_statistics(prm, d.plant, d.controller, args.iso_class or prm.road.iso_class,
+                            args.speed if args.speed is not None else prm.road.speed_kmh)
+    return {"supply_aware": d.supply is not None, "rms_voltage_predicted_V": st.rms_V,
+            "voltage_saturation_fraction_predicted": st.saturation_fraction}
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -161,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     from .output import Run
 
     run = Run("simulate", args.json)
-    prm = P.load(args.config)
+    prm = with_supply(P.load(args.config), args)
     _check_cheap_options(args, prm)  # before the seconds of importing scipy and the solver
     from ..simulate import SCHEME_CHOICES, metrics, progress_bar
     from ..simulate import run as sim_run
@@ -204,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
     with run.phase("metrics"):
         m = metrics(res, prm)
     m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m}
+    if not passive and args.road == "iso8608":  # beside the measured fraction: the linear prediction
+        m.update(_predicted_voltage(prm, args, design, mode))
     if args.csv:
         with run.phase("csv"):
             write_csv(args.csv, res, args.csv_every)

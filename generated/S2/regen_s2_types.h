@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 390; sampled closed loop max |z| = 0.996110
  * Precision : float (target host)
- * Inputs    : sha256 4d06d609b5ba5d9b29753ea6d8d868f39f7a01a90c734307b1fd1a80ca0a7106
+ * Inputs    : sha256 4af94a73544fc1f8f9da6f22d19964d6fbe674b1366a8b914065d8e593ea08d2
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <

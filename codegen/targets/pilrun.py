@@ -1,0 +1,257 @@
+"""PIL of one emission on its QEMU Cortex-M board: bit-exact outputs and instructions per step.
+
+:func:`run_pil` takes an :class:`~codegen.emit.Emission` for ``cortex-m4f`` or ``cortex-m0`` and
+
+1. builds the PIL program (:mod:`.pil`: ``pil.c`` over the bump, a class-C road stretch and an
+   extreme section) twice with the emission's own cross build flags, through a Makefile shipped as
+   ``pil/Makefile`` (so the images are exactly what ``make -C pil`` rebuilds): ``pil.elf`` prints
+   every output, ``pil_count.elf`` (``-DPIL_COUNT``) runs the same loop into a volatile sink;
+2. runs ``pil.elf`` on ``qemu-system-arm`` with semihosting and compares its output, as text, with
+   the host build of the same C (gcc) and, for fixed point, with the bit-true model
+   (:func:`.pil.model_output`): equal or not, and the first differing line;
+3. runs ``pil_count.elf`` with ``-icount shift=0 -singlestep -d exec,nochain`` (one logged block
+   per guest instruction, less the ones logged and stopped before running; exact:
+   sil_tests/test_qemu_pil.py ``test_instruction_count_is_exact``)
+   and counts, for every call of the upper step and of the current-loop step, the instructions from
+   the function's first instruction to its return, the functions it calls included (library
+   helpers such as ``__aeabi_lmul``); the call instruction and the argument set-up in the caller
+   are not counted. Worst, mean and least per part of the sequence (road stretch, extreme section).
+
+Missing tools raise :class:`~.build.ToolMissing` (one line naming what to install). The counts
+depend on the compiler version (recorded); the output comparison does not. What the counts are and
+are not (measured over this sequence, instructions not cycles): docs/design-notes.md#pil-instruction-counts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+from . import build, pil
+from .specs import OPT_FLAGS, WARN_FLAGS, spec
+
+PIL_DIR = "pil"
+TOOLS = ("arm-none-eabi-gcc", "qemu-system-arm", "gcc")
+COUNT_FLAGS = ("-icount", "shift=0", "-singlestep", "-d", "exec,nochain")
+
+
+def require_tools() -> None:
+    """ToolMissing (one line naming what to install) unless the cross compiler, QEMU and gcc exist."""
+    for t in TOOLS:
+        build.require(t)
+
+
+def check_emission(em) -> None:
+    """ConfigError unless ``em`` can run as PIL (a Cortex-M target; float, fixed16 or fixed32)."""
+    if spec(em.target).machine is None:
+        raise ConfigError("--report-pil", em.target, "needs --target cortex-m4f or cortex-m0 (a QEMU board)")
+    if em.precision == "double":
+        raise ConfigError("--report-pil", em.precision, "allowed with --precision float, fixed16 or fixed32")
+
+
+def core_sources(em) -> list[str]:
+    """The controller sources the PIL program links (SI conversions left out)."""
+    if em.precision in ("float", "double"):
+        return [f"{em.prefix}_upper.c", f"{em.prefix}_current.c"]
+    return [f"{em.prefix}.c"]
+
+
+def _plan(em):
+    """The fixed-point plan of the emission, checked: it renders the shipped C byte for byte."""
+    from .. import fixedpoint as fp
+    plan = fp.plan_fixed(em.discrete, em.precision)
+    c = fp.render_fixed(em.discrete, em.precision, em.target, plan=plan, deviation=False)[f"{em.prefix}.c"]
+    if c != em.files[f"{em.prefix}.c"]:
+        raise RuntimeError(f"the fixed-point plan does not reproduce {em.prefix}.c")
+    return plan
+
+
+def pil_inputs(em, seq: dict):
+    """(inputs of pil_data.h, pil_data.h text, pil_config.h text, plan or None)."""
+    if em.precision.startswith("fixed"):
+        plan = _plan(em)
+        ins = pil.fixed_inputs(plan, seq)
+        return (ins, pil.pil_data_h(ins, f"int{plan.word}_t", bits=plan.word),
+                pil.pil_config_fixed(em.prefix, plan.word), plan)
+    ins = pil.float_inputs(seq, em.discrete.ranges)
+    return (ins, pil.pil_data_h(ins, f"{em.prefix}_real", floats=True),
+            pil.pil_config(pil.float_api(em.prefix)), None)
+
+
+def makefile(em) -> str:
+    """``pil/Makefile``: both images from the emission's sources (one folder up) and the PIL files."""
+    s = spec(em.target)
+    srcs = " ".join([f"../{c}" for c in core_sources(em)] + ["pil.c", "../startup.c", "../semihost.c"])
+    cflags = " ".join(list(WARN_FLAGS) + list(s.cpu_flags) + list(OPT_FLAGS) + ["-g0", "-I.", "-I.."])
+    ldflags = " ".join(list(s.cpu_flags) + ["-nostartfiles", f"-T ../{em.target}.ld", "-Wl,--gc-sections",
+                                           "--specs=nano.specs", "--specs=nosys.specs"])
+    qemu = " ".join(["qemu-system-arm", "-M", s.machine, "-nographic", "-monitor", "none", "-serial", "none",
+                     "-semihosting-config", "enable=on,target=native"])
+    return (f"# PIL of {em.prefix} ({em.precision}) on {em.target} ({s.cpu}, QEMU board {s.machine}).\n"
+            "# Generated by regen-suspension-codegen (gen-controller emit --report-pil).\n"
+            "#   make -C pil           builds pil.elf (prints every output) and pil_count.elf\n"
+            "#   make -C pil check     runs pil.elf on QEMU and compares with expected_output.txt\n"
+            "#   make -C pil trace     writes the instruction trace of pil_count.elf (trace.log)\n"
+            f"CC = arm-none-eabi-gcc\nCFLAGS = {cflags}\nLDFLAGS = {ldflags}\nSRCS = {srcs}\n"
+            f"QEMU = {qemu}\n\n"
+            "all: pil.elf pil_count.elf\n\n"
+            "pil.elf: $(SRCS) pil_config.h pil_data.h\n"
+            "\t$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(SRCS) -lm -lgcc\n\n"
+            "pil_count.elf: $(SRCS) pil_config.h pil_data.h\n"
+            "\t$(CC) $(CFLAGS) -DPIL_COUNT $(LDFLAGS) -o $@ $(SRCS) -lm -lgcc\n\n"
+            "check: pil.elf\n\t$(QEMU) -kernel pil.elf > output.txt\n\tcmp output.txt expected_output.txt\n\n"
+            f"trace: pil_count.elf\n\t$(QEMU) {' '.join(COUNT_FLAGS)} -D trace.log -kernel pil_count.elf\n\n"
+            "clean:\n\trm -f *.elf output.txt trace.log\n\n.PHONY: all check trace clean\n")
+
+
+def first_difference(a: str, b: str) -> int | None:
+    """1-based number of the first line where two outputs differ, None when they are equal."""
+    if a == b:
+        return None
+    la, lb = a.splitlines(), b.splitlines()
+    return next((k + 1 for k, (x, y) in enumerate(zip(la, lb)) if x != y), min(len(la), len(lb)) + 1)
+
+
+def step_counts(target: str, elf: str | Path, functions: tuple[str, ...], *, timeout: float = 300) -> dict:
+    """Instructions of every call of each function in ``functions`` (in call order), from the
+    function's first instruction to its return, callees included: QEMU's execution trace (one
+    ``Trace`` line per instruction, ending with the symbol of its address) is read as a stream;
+    a call begins where the symbol becomes the function and ends at the next instruction of
+    ``main`` (the caller). A block QEMU logged and then stopped before running
+    (:data:`.build.STOPPED`, the -icount budget ran out) is not counted."""
+    cmd = build.qemu_command(target, elf, icount=True) + ["-singlestep", "-d", "exec,nochain"]
+    counts: dict[str, list[int]] = {f: [] for f in functions}
+    names = {f.encode(): f for f in functions}
+    inside, n = None, 0
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        for line in proc.stderr:  # the log goes to stderr when no -D file is given
+            if line.startswith(build.STOPPED):
+                n -= 1  # the block just logged did not run (it is logged again when it does)
+                continue
+            if not line.startswith(b"Trace "):
+                continue
+            sym = line[line.rfind(b"] ") + 2:].strip()
+            if inside is None:
+                if sym in names:
+                    inside, n = names[sym], 1
+            elif sym == b"main":
+                counts[inside].append(n)
+                inside = None
+            else:
+                n += 1
+        rc = proc.wait(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if rc != 0:
+        raise RuntimeError(f"{elf} exited with {rc} under {' '.join(cmd[:1])}")
+    return counts
+
+
+def _stats(v: np.ndarray, ts: float, offset: int) -> dict:
+    k = int(np.argmax(v))
+    return {"worst": int(v[k]), "mean": round(float(np.mean(v)), 2), "least": int(np.min(v)),
+            "calls": int(v.size), "worst_call": offset + k, "worst_time_s": round((offset + k) * ts, 6)}
+
+
+def qemu_version() -> str:
+    p = subprocess.run([build.require("qemu-system-arm"), "--version"], capture_output=True, text=True)
+    return (p.stdout.splitlines() or [""])[0].strip()
+
+
+def run_pil(em, *, bump_s: float = 1.0, road_s: float = 1.0, timeout: float = 300) -> tuple[dict, dict]:
+    """Run the PIL of ``em``; returns (the manifest's ``pil`` section, files to ship under ``pil/``).
+
+    Parameters
+    ----------
+    em : Emission for cortex-m4f or cortex-m0, precision float, fixed16 or fixed32.
+    bump_s, road_s : seconds of the bump and of the class-C road in the sequence.
+    timeout : seconds allowed for each QEMU run.
+    """
+    check_emission(em)
+    require_tools()
+    dd, s = em.discrete, spec(em.target)
+    seq = pil.reference_sequence(dd, bump_s=bump_s, road_s=road_s)
+    ins, data_h, config_h, plan = pil_inputs(em, seq)
+    n_up, ratio = len(ins["stroke"]), ins["ratio"]
+    n_road = int(seq["y"].shape[0])
+    mk = makefile(em)
+    pil_files = {"pil.c": pil.pil_program().encode(), "pil_config.h": config_h.encode(),
+                 "pil_data.h": data_h.encode(), "Makefile": mk.encode()}
+    up_fn, cur_fn = f"{em.prefix}_upper_step", f"{em.prefix}_current_step"
+    with tempfile.TemporaryDirectory(prefix="regen-pil-") as td:
+        root = Path(td)
+        build.write_sources(root, {k: v for k, v in em.files.items() if "/" not in k})
+        build.write_sources(root / PIL_DIR, pil_files)
+        p = subprocess.run(["make", "-s", "-C", str(root / PIL_DIR), "all"], capture_output=True, text=True,
+                           timeout=timeout)
+        if p.returncode != 0:
+            raise RuntimeError(f"make -C pil failed: {(p.stderr or p.stdout).strip()}")
+        rc, target_out = build.run_qemu(em.target, root / PIL_DIR / "pil.elf", timeout=timeout)
+        if rc != 0:
+            raise RuntimeError(f"pil.elf exited with {rc} on qemu-system-arm -M {s.machine}")
+        host_files = {k: v for k, v in em.files.items() if k.endswith((".c", ".h")) and "/" not in k}
+        host_files.update({k: v for k, v in pil_files.items() if k != "Makefile"})
+        exe = build.host_compile(host_files, core_sources(em) + ["pil.c"], root / "host", exe="pil_host",
+                                 flags=("-DPIL_HOST", "-lm"))
+        hp = subprocess.run([str(exe)], capture_output=True, text=True, timeout=timeout)
+        if hp.returncode != 0:
+            raise RuntimeError(f"the host build of pil.c exited with {hp.returncode}")
+        counts = step_counts(em.target, root / PIL_DIR / "pil_count.elf", (up_fn, cur_fn), timeout=timeout)
+        elf = (root / PIL_DIR / "pil.elf").read_bytes()
+        elf_count = (root / PIL_DIR / "pil_count.elf").read_bytes()
+    model = pil.model_output(plan, ins) if plan is not None else None
+    up, cur = np.array(counts[up_fn]), np.array(counts[cur_fn])
+    if up.size != n_up or cur.size != n_up * ratio:
+        raise RuntimeError(f"PIL trace: {up.size} upper / {cur.size} current-loop calls, expected "
+                           f"{n_up} / {n_up * ratio}")
+    ts_up, ts_lo = float(dd.ts_upper), float(dd.ts_lower)
+    comparisons = [{"against": "host build of the same C (gcc -DPIL_HOST)", "identical": target_out == hp.stdout,
+                    "first_difference_line": first_difference(target_out, hp.stdout)}]
+    if model is not None:
+        comparisons.append({"against": "bit-true model (codegen.fixedpoint)", "identical": target_out == model,
+                            "first_difference_line": first_difference(target_out, model)})
+    section = {
+        "target": em.target, "cpu": s.cpu, "board": s.machine, "qemu": qemu_version(),
+        "compiler": build.compiler_version(), "flags": list(s.cpu_flags) + list(OPT_FLAGS),
+        "sequence": {"upper_samples": n_up, "current_samples": n_up * ratio, "ratio": ratio,
+                     "bump_s": bump_s, "road_s": road_s, "road_class": dd.design.params.road.iso_class,
+                     "road_upper_samples": n_road, "extreme_upper_samples": n_up - n_road},
+        "output_lines": target_out.count("\n"),
+        "output_sha256": hashlib.sha256(target_out.encode()).hexdigest(),
+        "bit_exact": all(c["identical"] for c in comparisons), "comparisons": comparisons,
+        "functions": {"upper": up_fn, "current": cur_fn},
+        "counts": {
+            "upper": {"road": _stats(up[:n_road], ts_up, 0), "extreme": _stats(up[n_road:], ts_up, n_road)},
+            "current": {"road": _stats(cur[:n_road * ratio], ts_lo, 0),
+                        "extreme": _stats(cur[n_road * ratio:], ts_lo, n_road * ratio)},
+        },
+        "definition": ("instructions from the step function's first instruction to its return, the "
+                       "functions it calls included; the caller's call instruction and argument set-up "
+                       "not counted; QEMU -icount shift=0 -singlestep -d exec,nochain (exact)"),
+        "commands": {
+            "emit": (f"gen-controller emit --scheme {dd.design.scheme} --mode {dd.design.mode} "
+                     f"--method {dd.method} --rate-upper {1 / ts_up:g} --rate-lower {1 / ts_lo:g} "
+                     f"--realization {dd.realization_name} --precision {em.precision} "
+                     f"--target {em.target} --report-pil --out DIR"),
+            "build": "make -C pil",
+            "run": f"qemu-system-arm -M {s.machine} -nographic -monitor none -serial none "
+                   "-semihosting-config enable=on,target=native -kernel pil/pil.elf",
+            "check": "make -C pil check",
+            "count": f"qemu-system-arm {' '.join(COUNT_FLAGS)} -D trace.log -M {s.machine} -nographic "
+                     "-monitor none -serial none -semihosting-config enable=on,target=native "
+                     "-kernel pil/pil_count.elf",
+        },
+    }
+    shipped = {f"{PIL_DIR}/{k}": v for k, v in pil_files.items()}
+    shipped.update({f"{PIL_DIR}/pil.elf": elf, f"{PIL_DIR}/pil_count.elf": elf_count,
+                    f"{PIL_DIR}/expected_output.txt": target_out.encode()})
+    section["files"] = sorted(shipped)
+    return section, shipped
