@@ -22,7 +22,6 @@ import csv
 import io
 import json
 import math
-from dataclasses import replace
 
 import numpy as np
 

@@ -56,7 +56,7 @@ from ..params import Params
 from ..plant import plant, quarter_car, voltage_output
 from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
 from .recover import StateSpace, recover
-from .verify import closed_loop, gramian, hinf_norm
+from .verify import closed_loop, gramian
 
 WK_ORDERS = (2, 4, 6, 8)
 # 2-state design approximation of W_k, k (s + z) / (s^2 + 2 zeta wn s + wn^2): least-squares fit of

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 268; sampled closed loop max |z| = 0.995635
  * Precision : float (target host)
- * Inputs    : sha256 2b2959508c3b0cdf14694ffe68b849eda7b747a72685df2b3b85a5479d4d2bdc
+ * Inputs    : sha256 8385dbc9521dcdffbf0ed124d8724da9b487d159a7b2275122680dc55f30cb7e
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
