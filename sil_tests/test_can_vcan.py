@@ -69,7 +69,7 @@ def _scenarios(net):
         S.Scenario("forged", inject_command=inject,
                    inject_sensor={500: [(sensor.frame_id, bytes(bad_sensor).hex(), "data")]}),
         S.Scenario("regen", regen=True, candump=False),
-        S.Scenario("realtime", realtime=True, duration=0.3, candump=False),
+        S.Scenario("realtime", realtime=True, duration=0.3, candump=True),
     ]
 
 
@@ -256,7 +256,7 @@ def test_regen_only_never_delivers_mechanical_power(session):
 
 
 def test_realtime_mode_runs_and_reports_latency(session):
-    _, res = session
+    bench, res = session
     r = res["realtime"]
     lat = r.rt["latency_s"]
     n = int(round(0.3 * P.sampling.rate_upper))
@@ -271,9 +271,19 @@ def test_realtime_mode_runs_and_reports_latency(session):
     missed, overrun = r.rt["missed"], r.rt["overrun"]
     assert missed.size == n and overrun.size == n
     np.testing.assert_array_equal(missed, ~np.isfinite(lat) | overrun)
-    # a missed command is not invented: the drive applied the previous cycle's reference there
-    _, iref = _applied_per_cycle(r)
+    # a missed command is not invented: where the plant saw no command within its budget the drive
+    # applied either the previous cycle's reference (nothing arrived) or a command that reached it
+    # after the plant's budget but before the cycle's bench-link exchange (a race of the two
+    # sockets on a loaded host); that one must be a MotorCommand the ECU sent, as decoded by
+    # cantools from the candump log (the applied reference is the decoded CurrentRef, so equal
+    # to it within half a bus LSB)
+    db, _ = databases(bench.workdir)
+    sent = np.array([c["CurrentRef"] for c in _commands(r.log, db)])
+    assert sent.size >= int(np.sum(np.isfinite(lat)))
+    lsb = dbc.quantisation(bench.net)["i_ref"]
+    mode, iref = _applied_per_cycle(r)
     for k in np.flatnonzero(~np.isfinite(lat))[:50]:
-        if 0 < k < iref.size:
-            assert iref[k] == iref[k - 1], k
+        if 0 < k < iref.size and iref[k] != iref[k - 1]:
+            safe = mode[k] == dbc.MODES["SAFE"] and iref[k] == 0.0   # the drive's own command timeout
+            assert safe or np.min(np.abs(sent - iref[k])) <= lsb / 2, (k, iref[k])
     _bounded(r)
