@@ -214,7 +214,7 @@ def test_recovered_power_recomputed_from_the_series_and_pinned_for_s1(prm):
     # the terminal power from the trapezoid of U I (U piecewise constant) vs the exact per-step quadrature:
     # O((w h)^2); 1 %
     assert m["avg_power_regen_w"] == pytest.approx(term + mag, rel=0.01)
-    assert round(m["avg_power_regen_w"], 1) == 11.3
+    assert round(m["avg_power_regen_w"], 1) == 11.3   # the packaged S1 (minimum damping 0.05, docs/design-notes.md#min-damping)
 
 
 # ---- atomic writes ----------------------------------------------------------------------------------
