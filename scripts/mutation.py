@@ -268,11 +268,9 @@ MUTANTS: list[Mutant] = [
 #   sigma-bound-small     tests/test_independent_checks.py::test_integral_range_lets_the_integrator_command_any_voltage
 #   e2e-max-delta         tests/test_independent_checks.py::test_e2e_counter_jump_of_exactly_max_delta_is_accepted
 #   tree-no-restore       tests/test_independent_checks.py::test_failed_swap_of_a_tree_restores_the_old_tree
-SURVIVOR_REASONS: dict[str, str] = {
-    "lmi-coupling-dropped": "killed by tests/test_synthesis.py::test_rigorous_infeasible_with_envelope and "
-                            "::test_rigorous_at_envelope_keeps_bump_peaks_below_one, which both fail unmutated "
-                            "since main's minimum-damping change (2026-12-15), so the kill is not counted",
-}
+# Not counted in the run of 08:14 (2026-12-15), before main's damping test follow-ups: lmi-coupling-dropped,
+# whose killing tests (test_synthesis.py::test_rigorous_*envelope*) failed unmutated then; killed since.
+SURVIVOR_REASONS: dict[str, str] = {}
 
 # Left out of the snapshot (caches and build output; .git is never listed by git ls-files).
 SKIP_PARTS = {"__pycache__", ".pytest_cache", "build", ".mutation"}
