@@ -268,6 +268,8 @@ MUTANTS: list[Mutant] = [
 #   sigma-bound-small     tests/test_independent_checks.py::test_integral_range_lets_the_integrator_command_any_voltage
 #   e2e-max-delta         tests/test_independent_checks.py::test_e2e_counter_jump_of_exactly_max_delta_is_accepted
 #   tree-no-restore       tests/test_independent_checks.py::test_failed_swap_of_a_tree_restores_the_old_tree
+# Not counted in the run of 08:14 (2026-12-15), before main's damping test follow-ups: lmi-coupling-dropped,
+# whose killing tests (test_synthesis.py::test_rigorous_*envelope*) failed unmutated then; killed since.
 SURVIVOR_REASONS: dict[str, str] = {}
 
 # Left out of the snapshot (caches and build output; .git is never listed by git ls-files).
