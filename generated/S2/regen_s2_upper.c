@@ -53,7 +53,6 @@
  */
 
 #define I_MAX        11.1111107f  /* A: current limit (umax / phi) */
-#define I_MAX_BITS   0x4131C71Cu  /* the bits of I_MAX */
 #define STROKE_RANGE_BITS 0x3E23D70Au  /* 0.159999996f m: plausibility limit of the stroke sensor */
 #define VEL_RANGE_BITS    0x40A00000u  /* 5.0f m/s: plausibility limit of the body velocity */
 
@@ -239,7 +238,8 @@ regen_s2_real regen_s2_upper_step(regen_s2_upper_instance *s, regen_s2_real stro
         s->status = 0u;
         /* one integer test of the magnitude bits on the common (unsaturated) path: beyond it,
          * i_ref is limited, or NaN/Inf (a non-finite state reached the output) */
-        if (regen_s2_upper_shifted_bits(i_ref) > (I_MAX_BITS << 1u)) {
+        /* 0x4131C71Cu: the bits of I_MAX */
+        if (regen_s2_upper_shifted_bits(i_ref) > (0x4131C71Cu << 1u)) {
             i_ref = regen_s2_upper_limited(s, i_ref);
         }
         else {
