@@ -129,22 +129,24 @@ __attribute__((noinline))
 #endif
 static regen_s1_real regen_s1_upper_limited(regen_s1_upper_instance *s, regen_s1_real i_unlimited)
 {
-    regen_s1_real i_ref = 0.0f;
+    regen_s1_real i_ref = i_unlimited;
     if (regen_s1_upper_magnitude_bits(i_unlimited) >= EXPONENT_ONES) {
         regen_s1_upper_overflow(s);
+        i_ref = 0.0f;
     } else {
-        const regen_s1_real i_lim = (i_unlimited > 0.0f) ? I_MAX : -I_MAX;
-        const regen_s1_real du = i_lim - i_unlimited;  /* A: exact, non-zero only when limited */
+        regen_s1_real du;
+        i_ref = (i_ref > 0.0f) ? I_MAX : -I_MAX;
+        du = i_ref - i_unlimited;  /* A: exact, non-zero only when limited */
         s->xi[0] += REGEN_S1_LAW[0] * du;
         s->xi[1] += REGEN_S1_LAW[1] * du;
         s->xi[2] += REGEN_S1_LAW[2] * du;
         s->xi[3] += REGEN_S1_LAW[3] * du;
         s->status = REGEN_S1_STATUS_SATURATED;
         s->faults |= REGEN_S1_STATUS_SATURATED;
-        s->i_ref = i_lim;
+        s->i_ref = i_ref;
         /* limited steps test every state against its plausibility limit */
-        if (regen_s1_upper_guard(s) == 0u) {
-            i_ref = i_lim;
+        if (regen_s1_upper_guard(s) != 0u) {
+            i_ref = 0.0f;
         }
     }
     return i_ref;
@@ -213,14 +215,14 @@ regen_s1_real regen_s1_upper_step(regen_s1_upper_instance *s, regen_s1_real stro
     const regen_s1_real x1 = s->xi[1];
     const regen_s1_real x2 = s->xi[2];
     const regen_s1_real x3 = s->xi[3];
-    const uint32_t stroke_sh = regen_s1_upper_shifted_bits(stroke);
-    const uint32_t velocity_sh = regen_s1_upper_shifted_bits(body_velocity);
+    const uint32_t stroke_mag = regen_s1_upper_magnitude_bits(stroke);
+    const uint32_t velocity_mag = regen_s1_upper_magnitude_bits(body_velocity);
     regen_s1_real i_ref;
 
     /* Two integer comparisons reject NaN, +/-Inf and implausible values; the state is left as it
      * was and the output is the safe 0 A. */
-    if ((stroke_sh > (STROKE_RANGE_BITS << 1u)) || (velocity_sh > (VEL_RANGE_BITS << 1u))) {
-        if ((stroke_sh >= (EXPONENT_ONES << 1u)) || (velocity_sh >= (EXPONENT_ONES << 1u))) {
+    if ((stroke_mag > STROKE_RANGE_BITS) || (velocity_mag > VEL_RANGE_BITS)) {
+        if ((stroke_mag >= EXPONENT_ONES) || (velocity_mag >= EXPONENT_ONES)) {
             s->status = REGEN_S1_STATUS_NONFINITE;
         } else {
             s->status = REGEN_S1_STATUS_RANGE;
