@@ -227,9 +227,11 @@ class AntiWindup:
                                 "unsaturated steps unchanged; none: no conditioning"))
     pole_radius: float = field(default=0.98, metadata=_num(
         0.05, 0.9999, "-", doc="every pole of the saturated dynamics Ad - L Cd inside |z| < radius"))
-    weight: float = field(default=1.0, metadata=_num(
+    weight: float = field(default=100.0, metadata=_num(
         1e-6, 1e6, "-", lo_open=True, doc="measurement-noise weight of the gain's Riccati equation "
-                                          "(R = (weight umax)^2): larger gives a smaller L"))
+                                          "(R = (weight umax)^2): larger gives a smaller L; the "
+                                          "default 100 is close to the smallest correction that "
+                                          "keeps the saturated poles inside pole_radius"))
 
 
 @dataclass(frozen=True)

@@ -259,6 +259,18 @@ MUTANTS: list[Mutant] = [
     M("tree-no-restore", "codegen/fsutil.py", "            except BaseException:\n                os.rename(old, out)",
       "            except BaseException:\n                pass", "a failed tree swap loses the old tree",
       [IND, "tests/test_fsutil.py"]),
+    # ---- added with the minimum damping, the upper anti-windup and the supply-aware designs ----
+    M("damping-refusal-removed", "codegen/synthesis/design.py",
+      "    if zeta_req > 0 and zeta < zeta_req * (1 - 1e-3):",
+      "    if False and zeta_req > 0 and zeta < zeta_req * (1 - 1e-3):",
+      "a controller below design.pole_region.min_damping_ratio is accepted", ["tests/test_synthesis.py"]),
+    M("aw-radius-ignored", "codegen/antiwindup.py", "    As = Ad / radius",
+      "    As = Ad", "anti-windup gain computed without the pole radius (saturated poles only inside 1)",
+      ["tests/test_antiwindup.py"]),
+    M("supply-voltage-check-disabled", "codegen/synthesis/supply.py",
+      "    if st.rms_V > tg.sigma_max * (1 + rtol):", "    if False:",
+      "a controller whose RMS winding voltage exceeds the supply-aware bound is accepted",
+      ["tests/test_supply.py"]),
 ]
 
 # Why a survivor survives, once known (an equivalent mutant, or the test added for it).

@@ -56,6 +56,8 @@ def test_hinf_class_e_in_sil_is_finite_and_the_state_bounded(precision):
         T = F @ T
     assert np.max(np.abs(T)) < 1e-12
     bound = G @ np.array([dd.ranges.stroke, dd.ranges.body_velocity, prm.limits.umax])
+    # the code's l1 sum stops at a tail of L1_TOL = 1e-9 relative, this one after 20 000 terms
+    # (tail < 1e-12) and the recorded bound is rounded to 10 digits; 1e-5 is slack over both
     assert 0 < res.max_abs_controller_state <= np.max(bound) * (1 + 1e-5)
     assert res.controller_state_bound == pytest.approx(float(np.max(bound)), rel=1e-5)
 

@@ -73,6 +73,7 @@ def test_unstable_controller_held_in_saturation_for_10_s_stays_bounded(hinf, prm
     xs = []
     for _ in range(10_000):
         i = up.step([0.1, 0.2])
+        # the clamp returns the limit itself: approx's default rel 1e-6 only absorbs its representation
         assert up.status == STATUS_SATURATED and abs(i) == pytest.approx(hinf.i_max)
         xs.append(up.xi.copy())
     xs = np.array(xs)
@@ -85,6 +86,8 @@ def test_unstable_controller_held_in_saturation_for_10_s_stays_bounded(hinf, prm
     y = np.array([0.1, 0.2])
     u_sat = math.copysign(hinf.i_max * hinf.phi, float(Cd @ xs[-1] + Dd @ y))
     x_eq = np.linalg.solve(np.eye(hinf.nk) - F, (np.asarray(hinf.Bd, float) - np.outer(L, Dd)) @ y + L * u_sat)
+    # 10 000 steps at |eig(F)| <= 0.98 leave a transient of 0.98^10000 ~ 1e-88; what remains is the
+    # float64 round-off of the recursion and of the solve (cond(I - F) x eps, far below 1e-6)
     np.testing.assert_allclose(xs[-1], x_eq, rtol=1e-6, atol=1e-9 * np.max(np.abs(x_eq)))
     # without the conditioning the same 10 s make the state explode (|z| = 1.24 per step)
     prm0 = P.override(prm, "anti_windup", upper="none")
@@ -196,6 +199,7 @@ def test_scalar_gain_matches_the_closed_form_riccati_root():
     Rr = (w * umax) ** 2
     B = Rr * (1 - s * s) - Q * c * c
     Pp = (-B + math.sqrt(B * B + 4 * c * c * Q * Rr)) / (2 * c * c)
+    # scipy's DARE solves this scalar Riccati equation to round-off (~1e-15); 1e-9 is slack
     assert L[0] == pytest.approx(rho * s * Pp * c / (Rr + c * c * Pp), rel=1e-9)
     assert abs(a - L[0] * c) < rho
     # cheap limit (Q -> 0): the unstable pole is mirrored in the radius circle, F = rho^2 / a

@@ -66,6 +66,8 @@ def test_passive_lyapunov_matches_the_simulated_road():
     prm = P.load(None)
     st = C.comfort_statistics(prm, None)
     m = metrics(run(prm, "passive", R.iso8608("C", 30.0, 60.0, 0)), prm)
+    # the 60 s seed-0 record's RMS estimates the stationary value with a relative standard error of
+    # about 1 / (2 sqrt(B T)), a few percent for a bandwidth B of a few Hz; measured 1.3 %, 3 % allowed
     assert st.rms_body_acc_wk == pytest.approx(m["rms_body_acc_wk"], rel=0.03)
     assert st.rms_body_acc == pytest.approx(m["rms_body_acc"], rel=0.03)
 
@@ -81,9 +83,12 @@ def test_power_identity_and_the_paper_design():
     ideal = C.comfort_statistics(prm, d.controller)
     cl = C.current_loop_statistics(prm, d.controller)
     for st in (ideal, cl):
+        # two exact expressions of the same covariance: round-off of the Lyapunov solve (1e-6 slack)
         assert st.avg_power_regen_w == pytest.approx(st.avg_power_identity_w, rel=1e-6)
     m = metrics(run(prm, "S1", R.iso8608("C", 30.0, 60.0, 0)), prm)
     assert m["voltage_saturation_fraction"] < 0.01
+    # issue 10's "within 5 %" for prediction vs simulation; the Wk RMS carries the finite-record error
+    # of the test above (2 %)
     assert cl.avg_power_regen_w == pytest.approx(m["avg_power_regen_w"], rel=0.05)
     assert cl.rms_body_acc_wk == pytest.approx(m["rms_body_acc_wk"], rel=0.02)
 
@@ -101,6 +106,7 @@ def test_prediction_matches_sil_of_generated_c_where_supply_is_inactive(low_volt
     m = simulate_design(prm, d, R.iso8608("C", 30.0, 60.0, 0), R.bump(prm))
     assert m["voltage_saturation_fraction"] < 0.005
     e = d.extra
+    # issue 10's acceptance: prediction and simulation within 5 % where the supply limit is inactive
     assert e["rms_body_acc_wk_predicted"] == pytest.approx(m["rms_body_acc_wk"], rel=0.05)
     assert e["rms_body_acc_wk_predicted_current_loop"] == pytest.approx(m["rms_body_acc_wk"], rel=0.05)
     assert e["avg_power_regen_w_predicted_current_loop"] == pytest.approx(m["avg_power_regen_w"], rel=0.05)

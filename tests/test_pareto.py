@@ -25,6 +25,7 @@ def _front():
 
 def test_wk_on_front_interpolates_the_non_dominated_points():
     f = _front()
+    # linear interpolation written here on exact decimal inputs: round-off only (default rel 1e-6)
     assert pareto.wk_on_front(f, 8.0) == pytest.approx(0.65 + (0.72 - 0.65) * 3.0 / 6.0)
     assert pareto.wk_on_front(f, 3.0) == pytest.approx(0.61 + (0.65 - 0.61) * 2.5 / 4.5)  # not 0.70
     assert pareto.wk_on_front(f, 20.0) is None and pareto.wk_on_front(f, -5.0) is None
@@ -33,6 +34,7 @@ def test_wk_on_front_interpolates_the_non_dominated_points():
 def test_summary_numbers():
     s = pareto.summary(_front())
     assert s["best"]["rms_body_acc_wk"] == 0.60
+    # the same ratio computed here: round-off only (default rel 1e-6)
     assert s["best_vs_passive"] == pytest.approx(0.60 / 0.644 - 1)
     assert s["at_s1_power"]["rms_body_acc_wk"] == 0.72            # best with >= 10.9 W
     assert s["at_s1_power_vs_s1"] == pytest.approx(0.72 / 0.747 - 1)

@@ -56,6 +56,7 @@ def _independent_voltage_variance(prm, scheme, k, iso_class, speed_kmh) -> float
 def test_gaussian_quantile_and_fraction():
     for f in (0.02, 0.1, 0.25):
         k = gaussian_quantile(f)
+        # the quantile inverted by scipy and the fraction recomputed: round-off of the special functions (1e-9 slack)
         assert 2 * stats.norm.sf(k) == pytest.approx(f, rel=1e-9)
         assert saturation_fraction(k * 7.0, 7.0) == pytest.approx(f, rel=1e-9)
 
@@ -78,6 +79,7 @@ def test_realization_with_integrator_transfer_function():
         Ga = ka.C @ np.linalg.solve(s * np.eye(5) - ka.A, ka.B) + ka.D
         expected = Ga[:, :2] / (s - Ga[0, 2])
         G = k.C @ np.linalg.solve(s * np.eye(6) - k.A, k.B) + k.D
+        # two evaluations of the same transfer function: round-off x the conditioning of s I - A
         assert np.allclose(G, expected, rtol=1e-10, atol=1e-12)
 
 
@@ -87,6 +89,7 @@ def test_design_json_covariance_independent_and_within_the_lmi_bound():
     j = d.to_json()
     assert j["supply_aware"] is True and j["controller_order"] == 6
     var = _independent_voltage_variance(prm, "S1", d.controller, "E", 60.0)
+    # Lyapunov covariance here (scipy) vs the code's: round-off x the closed loop's conditioning (1e-6 slack)
     assert j["rms_voltage_predicted_V"] == pytest.approx(math.sqrt(var), rel=1e-6)
     assert j["voltage_saturation_fraction_predicted"] == pytest.approx(
         2 * stats.norm.sf(prm.motor.supply_voltage / math.sqrt(var)), rel=1e-6)
@@ -185,6 +188,7 @@ def test_emitted_supply_aware_c_compiles_runs_in_sil_and_fixed32_verifies(tmp_pa
     res_ref = simulate(prm, rd, up, DiscreteLower(dd.current_loop), label="S1")
     m_sil, m_ref = metrics(res_sil), metrics(res_ref)
     for k in ("rms_body_acc", "rms_current_a", "voltage_saturation_fraction", "peak_stroke_ratio"):
+        # SIL of the float C vs the float64 reference: float32 rounding of the controller (1e-3 relative, 1e-9 absolute for metrics near 0)
         assert m_sil[k] == pytest.approx(m_ref[k], rel=1e-3, abs=1e-9), k
     fx = build(prm, "S1", design=d, precision="fixed32")
     checks = fx.manifest["fixedpoint"]["checks"]
@@ -212,6 +216,7 @@ def test_synth_json_save_and_design_file_round_trip(tmp_path, capsys):
     assert j["rms_voltage_predicted_V"] <= j["rms_voltage_bound_V"] * (1 + 1e-3)
     assert j["design_road"] == {"iso_class": "E", "speed_kmh": 60.0}
     d = load_design(f, supply_params())
+    # the same design's figure recomputed after the file round trip (controller to 10 digits): 1e-9
     assert d.supply["rms_voltage_predicted_V"] == pytest.approx(j["rms_voltage_predicted_V"], rel=1e-9)
     with pytest.raises(DesignFileError, match="design.supply"):
         load_design(f, P.load(None))
@@ -236,6 +241,7 @@ def test_report_supply_section_predicted_and_measured():
     r = rows[0]
     e = metrics(sim_run(prm, "S1", R.iso8608("E", 60.0, 5.0, 0), "paper", design=d), prm)
     assert r["measured_design_road"] == e["voltage_saturation_fraction"]
+    # the report quotes the same number the JSON carries: round-off only
     assert r["predicted_design_road"] == pytest.approx(
         voltage_statistics(prm, d.plant, d.controller, "E", 60.0).saturation_fraction, rel=1e-12)
     res["supply"] = rows

@@ -287,3 +287,18 @@ def test_packaged_designs_have_the_minimum_damping_and_synth_json_reports_it(def
     # fresh synthesis and packaged design reach the same optimum in gamma; their damping agrees to
     # the 10 digits the packaged controller keeps, through the pole sensitivity (1e-3 relative)
     assert js["min_damping_ratio"] == pytest.approx(zeta, rel=1e-3)
+
+
+def test_a_controller_below_the_minimum_damping_is_refused(default_params):
+    """The verification recomputes the closed-loop damping from the recovered loop: S2 designed with
+    the disk alone (a pair at damping ~3.6e-5, docs/design-notes.md#min-damping) meets its gamma but
+    is refused under the default minimum damping 0.05, naming the field."""
+    from codegen.errors import VerificationError
+    from codegen.synthesis.design import from_controller
+    free = P.override(default_params, "design.pole_region", min_damping_ratio=0.0)
+    d = synthesize_cached(free, "S2", "paper")
+    poles = np.linalg.eigvals(np.asarray(lft_closed_loop(free, "S2", d.controller)[0].A))
+    assert float(np.min(-poles.real / np.abs(poles))) < 1e-3      # the lightly damped pair is there
+    with pytest.raises(VerificationError, match="min_damping_ratio"):
+        from_controller(default_params, "S2", "paper", d.controller, d.gamma, "test")
+    from_controller(free, "S2", "paper", d.controller, d.gamma, "test")   # accepted without the demand

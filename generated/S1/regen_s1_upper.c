@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 268; sampled closed loop max |z| = 0.995635
  * Precision : float (target host)
- * Inputs    : sha256 8385dbc9521dcdffbf0ed124d8724da9b487d159a7b2275122680dc55f30cb7e
+ * Inputs    : sha256 82820774ab7a2c5dca5e9a1f8ba06b7b140748ccceb33c4e0699d2b38cf3e4af
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -36,7 +36,7 @@
  * Anti-windup (observer form, docs/design-notes.md#upper-anti-windup): while i_ref is limited,
  * xi[k+1] = AD xi + BD y + LAW (i_applied - i_ref_unlimited), LAW = phi L (A^-1), so that the state
  * follows xi[k+1] = (AD - L CD) xi + (BD - L DD) y + L u_applied, whose dynamics have every pole
- * inside |z| < 0.98 (max |z| 0.915676): the state stays bounded under any
+ * inside |z| < 0.98 (max |z| 0.953313): the state stays bounded under any
  * saturation, open-loop-unstable controllers included. i_applied is the limited i_ref, or the
  * current the caller reports with regen_s1_upper_applied (supply-limited current loop). The
  * correction is added only when something was limited: an unsaturated step is the plain update.
@@ -71,14 +71,14 @@ static uint32_t regen_s1_upper_magnitude_bits(regen_s1_real x)
 }
 
 /* A^-1 (state units per A of limited current): phi L of the observer-form anti-windup */
-static const regen_s1_real REGEN_S1_LAW[4] = { -0.0464255437f, 0.0294584259f, 1.40837789f, 0.37919879f };
+static const regen_s1_real REGEN_S1_LAW[4] = { -4.63959304e-06f, 9.12067389e-06f, 0.00208947388f, -0.000350307644f };
 
 /* Check the state after an update: a non-finite or out-of-range state is reset to zero
  * (status OVERFLOW); returns 1 when it was. */
 static unsigned int regen_s1_upper_guard(regen_s1_upper_instance *s)
 {
-    /* |xi| plausibility limits: twice the guaranteed bound of each state (75.8220367f, 71.7235107f, 597.736816f, 1244.46106f) */
-    static const uint32_t XI_LIMIT_BITS[4] = { 0x4297A4E2u, 0x428F7270u, 0x44156F28u, 0x449B8EC1u };
+    /* |xi| plausibility limits: twice the guaranteed bound of each state (44.4263229f, 41.9780312f, 1077.07788f, 1463.93066f) */
+    static const uint32_t XI_LIMIT_BITS[4] = { 0x4231B48Eu, 0x4227E981u, 0x4486A27Eu, 0x44B6FDC8u };
     unsigned int i;
     unsigned int bad = 0u;
     for (i = 0u; i < REGEN_S1_UPPER_NSTATES; ++i) {

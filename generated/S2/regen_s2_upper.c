@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 390; sampled closed loop max |z| = 0.996110
  * Precision : float (target host)
- * Inputs    : sha256 8385dbc9521dcdffbf0ed124d8724da9b487d159a7b2275122680dc55f30cb7e
+ * Inputs    : sha256 82820774ab7a2c5dca5e9a1f8ba06b7b140748ccceb33c4e0699d2b38cf3e4af
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -36,7 +36,7 @@
  * Anti-windup (observer form, docs/design-notes.md#upper-anti-windup): while i_ref is limited,
  * xi[k+1] = AD xi + BD y + LAW (i_applied - i_ref_unlimited), LAW = phi L (A^-1), so that the state
  * follows xi[k+1] = (AD - L CD) xi + (BD - L DD) y + L u_applied, whose dynamics have every pole
- * inside |z| < 0.98 (max |z| 0.915165): the state stays bounded under any
+ * inside |z| < 0.98 (max |z| 0.951915): the state stays bounded under any
  * saturation, open-loop-unstable controllers included. i_applied is the limited i_ref, or the
  * current the caller reports with regen_s2_upper_applied (supply-limited current loop). The
  * correction is added only when something was limited: an unsaturated step is the plain update.
@@ -71,14 +71,14 @@ static uint32_t regen_s2_upper_magnitude_bits(regen_s2_real x)
 }
 
 /* A^-1 (state units per A of limited current): phi L of the observer-form anti-windup */
-static const regen_s2_real REGEN_S2_LAW[4] = { -0.0218215231f, -0.0267571583f, 1.36037159f, 0.496701866f };
+static const regen_s2_real REGEN_S2_LAW[4] = { -5.7426314e-06f, -2.25598728e-06f, 0.00193997112f, -0.000242301423f };
 
 /* Check the state after an update: a non-finite or out-of-range state is reset to zero
  * (status OVERFLOW); returns 1 when it was. */
 static unsigned int regen_s2_upper_guard(regen_s2_upper_instance *s)
 {
-    /* |xi| plausibility limits: twice the guaranteed bound of each state (39.5592918f, 45.3808823f, 486.452087f, 1105.23779f) */
-    static const uint32_t XI_LIMIT_BITS[4] = { 0x421E3CB7u, 0x42358606u, 0x43F339DEu, 0x448A279Cu };
+    /* |xi| plausibility limits: twice the guaranteed bound of each state (29.0789185f, 29.8777618f, 1034.03601f, 1426.3396f) */
+    static const uint32_t XI_LIMIT_BITS[4] = { 0x41E8A1A0u, 0x41EF05A8u, 0x44814127u, 0x44B24ADEu };
     unsigned int i;
     unsigned int bad = 0u;
     for (i = 0u; i < REGEN_S2_UPPER_NSTATES; ++i) {

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8385dbc9521dcdffbf0ed124d8724da9b487d159a7b2275122680dc55f30cb7e
+ * Inputs    : sha256 82820774ab7a2c5dca5e9a1f8ba06b7b140748ccceb33c4e0699d2b38cf3e4af
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <

@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 7; sampled closed loop max |z| = 0.997938
  * Precision : float (target host)
- * Inputs    : sha256 8385dbc9521dcdffbf0ed124d8724da9b487d159a7b2275122680dc55f30cb7e
+ * Inputs    : sha256 82820774ab7a2c5dca5e9a1f8ba06b7b140748ccceb33c4e0699d2b38cf3e4af
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
@@ -36,7 +36,7 @@
  * Anti-windup (observer form, docs/design-notes.md#upper-anti-windup): while i_ref is limited,
  * xi[k+1] = AD xi + BD y + LAW (i_applied - i_ref_unlimited), LAW = phi L (A^-1), so that the state
  * follows xi[k+1] = (AD - L CD) xi + (BD - L DD) y + L u_applied, whose dynamics have every pole
- * inside |z| < 0.98 (max |z| 0.965312): the state stays bounded under any
+ * inside |z| < 0.98 (max |z| 0.978292): the state stays bounded under any
  * saturation, open-loop-unstable controllers included. i_applied is the limited i_ref, or the
  * current the caller reports with regen_s3_upper_applied (supply-limited current loop). The
  * correction is added only when something was limited: an unsaturated step is the plain update.
@@ -71,14 +71,14 @@ static uint32_t regen_s3_upper_magnitude_bits(regen_s3_real x)
 }
 
 /* A^-1 (state units per A of limited current): phi L of the observer-form anti-windup */
-static const regen_s3_real REGEN_S3_LAW[4] = { 0.0951281637f, 0.0794280544f, 0.139926761f, 0.420500576f };
+static const regen_s3_real REGEN_S3_LAW[4] = { 1.12117405e-05f, 1.55465914e-05f, 1.44116038e-05f, 0.0727142394f };
 
 /* Check the state after an update: a non-finite or out-of-range state is reset to zero
  * (status OVERFLOW); returns 1 when it was. */
 static unsigned int regen_s3_upper_guard(regen_s3_upper_instance *s)
 {
-    /* |xi| plausibility limits: twice the guaranteed bound of each state (119.134979f, 261.011963f, 235.247604f, 507.262726f) */
-    static const uint32_t XI_LIMIT_BITS[4] = { 0x42EE451Cu, 0x43828188u, 0x436B3F63u, 0x43FDA1A1u };
+    /* |xi| plausibility limits: twice the guaranteed bound of each state (111.996658f, 220.660141f, 209.850967f, 604.4245f) */
+    static const uint32_t XI_LIMIT_BITS[4] = { 0x42DFFE4Au, 0x435CA8FFu, 0x4351D9D9u, 0x44171B2Bu };
     unsigned int i;
     unsigned int bad = 0u;
     for (i = 0u; i < REGEN_S3_UPPER_NSTATES; ++i) {
