@@ -474,8 +474,10 @@ def _supply_lines(params: Params, res: dict) -> list[str]:
     return L + [""]
 
 
-def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
-    """Run everything and return {relative path: bytes} of the report."""
+def build_report(params: Params, stream=None, designs=None, *, workers: int = 1,
+                 scheduler: str | None = None) -> dict[str, bytes]:
+    """Run everything and return {relative path: bytes} of the report. ``workers`` / ``scheduler``:
+    where the comfort-energy front's tasks run (:func:`codegen.pareto.sweep`; the same bytes either way)."""
     res = run_all(params, stream, designs)
     if params.design.supply.enabled:
         res["supply"] = _supply_runs(params, res, stream)
@@ -491,7 +493,7 @@ def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     files["tradeoff.png"] = fig_tradeoff(res["road"])
     # comfort versus energy: a short front of comfort-mode designs (SIL), codegen.pareto
     from . import pareto
-    front = pareto.sweep(params, points=COMFORT_FRONT_POINTS)
+    front = pareto.sweep(params, points=COMFORT_FRONT_POINTS, workers=workers, scheduler=scheduler)
     files["comfort_energy.png"] = pareto.figure_png(front)
     figs = sorted(files)
     files["report.md"] = (markdown(params, res, figs) + "\n" + pareto.markdown(front)).encode()
@@ -506,11 +508,13 @@ def build_report(params: Params, stream=None, designs=None) -> dict[str, bytes]:
     return files
 
 
-def write_report(params: Params, out_dir: str, stream=None, designs=None) -> dict[str, bytes]:
-    """Build the report and replace ``out_dir`` with it atomically (``designs``: see :func:`run_all`)."""
+def write_report(params: Params, out_dir: str, stream=None, designs=None, *, workers: int = 1,
+                 scheduler: str | None = None) -> dict[str, bytes]:
+    """Build the report and replace ``out_dir`` with it atomically (``designs``: see :func:`run_all`;
+    ``workers`` / ``scheduler``: see :func:`build_report`)."""
     from .fsutil import atomic_write_tree, check_output_dir
     check_output_dir(out_dir, "--out", "report.md")  # before the minutes of simulation
     _given(designs, params)                           # refuse a design no case uses, before that too
-    files = build_report(params, stream, designs)
+    files = build_report(params, stream, designs, workers=workers, scheduler=scheduler)
     atomic_write_tree(out_dir, files, marker="report.md")
     return files

@@ -30,7 +30,8 @@ def test_report_end_to_end(tmp_path, capsys):
     (out / ".gen-controller-output").write_bytes(stamp_bytes("report"))  # an earlier report (stamped):
     (out / "report.md").write_text("old")                                # replaced as a whole, atomically
     (out / "stale.txt").write_text("old")
-    assert main(["report", "--config", str(cfg), "--out", str(out)]) == 0
+    # the front's tasks on a 2-process LocalCluster (test_cli_json's report runs them in process)
+    assert main(["report", "--config", str(cfg), "--out", str(out), "--workers", "2"]) == 0
     cap = capsys.readouterr()
     assert cap.err == "" and cap.out == ""          # quiet when not on a terminal
     names = {p.name for p in out.iterdir()}
@@ -62,3 +63,13 @@ def test_report_bad_out(tmp_path, capsys):
     f.write_text("x")
     assert main(["report", "--out", str(f / "sub")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, field", [(["--workers", "0"], "--workers"), (["--workers", "65"], "--workers"),
+                                         (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler")])
+def test_report_bad_cluster_options(tmp_path, capsys, argv, field):
+    """Refused in one line before any simulation; nothing written."""
+    assert main(["report", "--out", str(tmp_path / "r"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and field in err, err
+    assert not (tmp_path / "r").exists()

@@ -114,6 +114,28 @@ def add_json_argument(p: argparse.ArgumentParser) -> None:
                         "sha256, warnings and timings (human output otherwise)")
 
 
+def add_cluster_arguments(p: argparse.ArgumentParser, tasks: str) -> None:
+    """``--workers N`` (LocalCluster processes, default 1: in process) and ``--scheduler ADDRESS``
+    (an existing dask scheduler) for the dask tasks described by ``tasks``."""
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help=f"dask.distributed LocalCluster worker processes for {tasks} "
+                        "(default 1: in process)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="tcp://host:8786 of an existing dask scheduler to run the tasks on instead "
+                        "(its workers need this codegen)")
+
+
+def check_cluster_arguments(args: argparse.Namespace) -> None:
+    """Refuse a ``--workers`` outside [1, 64] and an unreachable ``--scheduler`` (fail fast, before
+    minutes of designs)."""
+    from ..errors import ConfigError
+    if isinstance(args.workers, bool) or not 1 <= args.workers <= 64:
+        raise ConfigError("--workers", args.workers, "allowed an integer in [1, 64]")
+    if args.scheduler is not None:
+        from ..campaign import connect
+        connect(args.scheduler).close()
+
+
 def add_supply_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--supply-aware", action="store_true",
                    help="design with the supply voltage as a constraint (design.supply.enabled = true: "

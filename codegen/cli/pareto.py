@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 
 from . import add_config_argument
-from .options import ISO_CLASSES, SCHEMES, Choices, add_choice, add_json_argument
+from .options import (ISO_CLASSES, SCHEMES, Choices, add_choice, add_cluster_arguments, add_json_argument,
+                      check_cluster_arguments)
 
 PARETO_ROADS = Choices("codegen.pareto:ROADS")
 
@@ -26,12 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", type=int, default=8, metavar="N", help="designs on the front (default 8)")
     p.add_argument("--min-power", type=float, metavar="W",
                    help="lowest recovered power of the front in W (default: that of the best-comfort design)")
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="dask.distributed LocalCluster worker processes for the bounds, points and "
-                        "references (default 1: in process)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="tcp://host:8786 of an existing dask scheduler to run the tasks on instead "
-                        "(its workers need this codegen)")
+    add_cluster_arguments(p, "the bounds, points and references")
     p.add_argument("--out", default="pareto", metavar="DIR", help="output directory (default ./pareto)")
     add_config_argument(p)
     add_json_argument(p)
@@ -43,7 +39,6 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import params as P
     from ..budget import check_budget
-    from ..errors import ConfigError
     from ..fsutil import check_output_dir
     from .output import Run
 
@@ -52,11 +47,7 @@ def run(args: argparse.Namespace) -> int:
         prm = P.load(args.config)
         from ..pareto import check_min_power, check_points, road_params
         check_points(args.points)
-        if isinstance(args.workers, bool) or not 1 <= args.workers <= 64:
-            raise ConfigError("--workers", args.workers, "allowed an integer in [1, 64]")
-        if args.scheduler is not None:
-            from ..campaign import connect
-            connect(args.scheduler).close()  # fail fast, before minutes of designs
+        check_cluster_arguments(args)
         prm = road_params(prm, args.iso_class, args.speed, args.duration, args.seed)
         check_min_power(prm, args.min_power)
         rate = prm.sampling.rate_lower
