@@ -411,12 +411,13 @@ def markdown(params: Params, res: dict, figures: list[str]) -> str:
 
 def _supply_runs(params: Params, res: dict, stream=None) -> list[dict]:
     """Supply-aware report (``design.supply.enabled``): per S1-S3 design, the predicted voltage
-    (closed-loop covariance, ideal current loop, Gaussian) on the design road and on the report's
-    road, and the measured saturation on both (the design road simulated here, same duration and
-    seed as the report road)."""
+    (closed-loop covariance, ideal current loop, Gaussian) on the supply road (``design.supply``'s
+    design road) and on the report's road, and the measured saturation on both (the supply road
+    simulated here, same duration and seed as the report road). metrics.json's ``supply`` rows:
+    ``supply_road`` and ``report_road``, each with its class, speed and figures."""
     from .synthesis.supply import voltage_statistics
     s, rr = params.design.supply, params.road
-    design_road = R.iso8608(s.iso_class, s.speed_kmh, rr.duration, rr.seed)
+    supply_road = R.iso8608(s.iso_class, s.speed_kmh, rr.duration, rr.seed)
     rb = {r.label: r.metrics for r in res["road"]}
     bb = {r.label: r.metrics for r in res["bump"]}
     out = []
@@ -424,20 +425,21 @@ def _supply_runs(params: Params, res: dict, stream=None) -> list[dict]:
         if d is None or lab not in rb:
             continue
         up, lo, _ = controllers(params, d.scheme, d.mode, design_envelope=d.envelope is not None, design=d)
-        m = metrics(simulate(params, design_road, up, lo, label=lab,
-                             progress=progress_bar(f"{lab} {design_road.name}", stream)), params)
+        m = metrics(simulate(params, supply_road, up, lo, label=lab,
+                             progress=progress_bar(f"{lab} {supply_road.name}", stream)), params)
         pd = voltage_statistics(params, d.plant, d.controller)
         pr = voltage_statistics(params, d.plant, d.controller, rr.iso_class, rr.speed_kmh)
+        # one dict per road, the same keys in each (docs/design-notes.md#json-roads): the prediction
+        # (ideal current loop, Gaussian) beside the measurement, with simulate --json's names
+        road = lambda st, mm: {"iso_class": st.iso_class, "speed_kmh": st.speed_kmh,
+                               "rms_voltage_predicted_v": st.rms_V,
+                               "voltage_saturation_fraction_predicted": st.saturation_fraction,
+                               "voltage_saturation_fraction": mm["voltage_saturation_fraction"],
+                               "rms_body_acc_wk": mm["rms_body_acc_wk"]}
         out.append({"label": lab, "controller_order": int(d.controller.A.shape[0]),
                     "hinf_norm": float(d.verification.hinf_norm),
-                    "design_road": design_road.name, "predicted_design_road": pd.saturation_fraction,
-                    "rms_voltage_predicted_design_road_V": pd.rms_V,
-                    "measured_design_road": m["voltage_saturation_fraction"],
-                    "report_road": res["road_obj"].name, "predicted_report_road": pr.saturation_fraction,
-                    "measured_report_road": rb[lab]["voltage_saturation_fraction"],
-                    "rms_body_acc_wk_design_road": m["rms_body_acc_wk"],
-                    "rms_body_acc_wk_report_road": rb[lab]["rms_body_acc_wk"],
-                    "bump_constraints_ok": bool(bb[lab]["constraints_ok"])})
+                    "bump_constraints_ok": bool(bb[lab]["constraints_ok"]),
+                    "supply_road": road(pd, m), "report_road": road(pr, rb[lab])})
     return out
 
 
@@ -458,13 +460,14 @@ def _supply_lines(params: Params, res: dict) -> list[str]:
          f"{rr.iso_class} {rr.speed_kmh:g} km/h | W_k RMS body acc. (m/s^2), {rr.iso_class} / {s.iso_class} | "
          "bump constraints |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        L.append(f"| {r['label']} | {r['controller_order']} | {100 * r['predicted_design_road']:.1f} % | "
-                 f"{100 * r['measured_design_road']:.1f} % | {100 * r['predicted_report_road']:.2f} % | "
-                 f"{100 * r['measured_report_road']:.2f} % | {r['rms_body_acc_wk_report_road']:.3f} / "
-                 f"{r['rms_body_acc_wk_design_road']:.3f} | "
+        sr, rp = r["supply_road"], r["report_road"]
+        L.append(f"| {r['label']} | {r['controller_order']} | {100 * sr['voltage_saturation_fraction_predicted']:.1f} % | "
+                 f"{100 * sr['voltage_saturation_fraction']:.1f} % | {100 * rp['voltage_saturation_fraction_predicted']:.2f} % | "
+                 f"{100 * rp['voltage_saturation_fraction']:.2f} % | {rp['rms_body_acc_wk']:.3f} / "
+                 f"{sr['rms_body_acc_wk']:.3f} | "
                  f"{'satisfied' if r['bump_constraints_ok'] else 'violated'} |")
     if "passive" in rb:
-        worse = [r["label"] for r in rows if r["rms_body_acc_wk_report_road"] > rb["passive"]["rms_body_acc_wk"]]
+        worse = [r["label"] for r in rows if r["report_road"]["rms_body_acc_wk"] > rb["passive"]["rms_body_acc_wk"]]
         L += ["", f"Passive (open circuit) W_k RMS body acceleration on class {rr.iso_class}: "
                   f"{rb['passive']['rms_body_acc_wk']:.3f} m/s^2; "
               + (f"worse than passive with the constraint: {', '.join(worse)}." if worse

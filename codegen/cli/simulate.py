@@ -111,9 +111,11 @@ def check_finite(res) -> None:
 def format_table(m: dict) -> str:
     from ..energy import METRIC_UNITS
 
-    lines = [f"scheme {m['scheme']}   road {m['road']}   mode {m.get('mode') or '-'}"]
+    r = m.get("simulated_road")
+    road = m["road"] + (f" (class {r['iso_class']} at {r['speed_kmh']:g} km/h, seed {r['seed']})" if r else "")
+    lines = [f"scheme {m['scheme']}   road {road}   mode {m.get('mode') or '-'}"]
     for k, v in m.items():
-        if k in ("scheme", "road", "mode"):
+        if k in ("scheme", "road", "mode", "simulated_road"):
             continue
         unit = METRIC_UNITS.get(k, "")
         if isinstance(v, float):
@@ -154,16 +156,25 @@ def _check_cheap_options(args: argparse.Namespace, prm) -> None:
         check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
 
 
+def _simulated_road(prm, args: argparse.Namespace) -> dict:
+    """``simulated_road`` of ``simulate --json`` on an ISO 8608 road: the road every figure of the
+    output is for, measured or predicted (docs/design-notes.md#json-roads)."""
+    return {"iso_class": args.iso_class or prm.road.iso_class,
+            "speed_kmh": args.speed if args.speed is not None else prm.road.speed_kmh,
+            "seed": args.seed if args.seed is not None else prm.road.seed}
+
+
 def _predicted_voltage(prm, args: argparse.Namespace, design, mode: str) -> dict:
     """Predicted RMS voltage and saturation fraction of the simulated design on the simulated ISO
-    road (closed-loop covariance, ideal current loop, Gaussian: docs/design-notes.md#supply-aware-design)."""
+    road (closed-loop covariance, ideal current loop, Gaussian: docs/design-notes.md#supply-aware-design),
+    beside the measured ones."""
     from ..designs import design_for
     from ..synthesis.supply import voltage_statistics
     d = design if design is not None else design_for(prm, args.scheme, mode, args.design_envelope)
-    st = voltage_statistics(prm, d.plant, d.controller, args.iso_class or prm.road.iso_class,
-                            args.speed if args.speed is not None else prm.road.speed_kmh)
-    return {"supply_aware": d.supply is not None, "rms_voltage_predicted_V": st.rms_V,
-            "voltage_saturation_fraction_predicted": st.saturation_fraction}
+    r = _simulated_road(prm, args)
+    st = voltage_statistics(prm, d.plant, d.controller, r["iso_class"], r["speed_kmh"])
+    return {"supply_aware": d.supply is not None, "prediction_model": "ideal_loop",
+            "rms_voltage_predicted_v": st.rms_V, "voltage_saturation_fraction_predicted": st.saturation_fraction}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -218,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
     check_finite(res)
     with run.phase("metrics"):
         m = metrics(res, prm)
-    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode, **m,
+    m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode,
+         **({"simulated_road": _simulated_road(prm, args)} if args.road == "iso8608" else {}), **m,
          # the upper controller's state (anti-windup: docs/design-notes.md#upper-anti-windup);
          # None where no discrete controller state exists (passive, --upper continuous)
          "max_abs_controller_state": res.max_abs_controller_state,

@@ -49,15 +49,46 @@ def _summary(d) -> str:
         e = d.envelope
         lines.append(f"  envelope           rho_max {e.rho_max:.4g} m^2/s, bump <= {e.bump_height_max_m:.4f} m")
     j = d.to_json()
-    if "rms_voltage_predicted_V" in j:
-        r = j["design_road"]
-        lines.append(f"  voltage (predicted) RMS {j['rms_voltage_predicted_V']:.3g} V, saturated "
-                     f"{100 * j['voltage_saturation_fraction_predicted']:.2f} % of the time on class "
-                     f"{r['iso_class']} at {r['speed_kmh']:g} km/h (ideal current loop, Gaussian); "
-                     f"controller order {j['controller_order']}")
+    order = j["controller_order"]
+    lines.append("  controller order   " + (f"{order['before']} -> {order['after']} (balanced truncation)"
+                                           if isinstance(order, dict) else f"{order}"))
+    lines += _road_lines(j)
     for n in d.notes[1:]:
         lines.append(f"  note               {n}")
     return "\n".join(lines)
+
+
+LOOP_NAMES = {"ideal_loop": "ideal current loop", "current_loop": "PI current loop"}
+
+
+def _road(r: dict) -> str:
+    return f"class {r['iso_class']} at {r['speed_kmh']:g} km/h"
+
+
+def _road_lines(j: dict) -> list[str]:
+    """The predictions of ``synth --json``, each line naming its road (docs/design-notes.md#json-roads):
+    the mode's design road, then the supply road where it is another road."""
+    lines = []
+    if "design_road" in j:
+        r, loop = j["design_road"], LOOP_NAMES.get(j.get("design_model"), j.get("design_model"))
+        figs = []
+        if "rms_body_acc_wk_predicted" in j:
+            figs += [f"W_k RMS {j['rms_body_acc_wk_predicted']:.4g} m/s^2",
+                     f"recovered power {j['avg_power_regen_w_predicted']:.4g} W"]
+        figs.append(f"RMS voltage {j['rms_voltage_predicted_v']:.3g} V, saturated "
+                    f"{100 * j['voltage_saturation_fraction_predicted']:.2f} % of the time")
+        src = "[road]" if j.get("mode") == "comfort" else "design.supply"
+        lines.append(f"  design road        {_road(r)} ({src}; {loop}, Gaussian): " + ", ".join(figs))
+    s = j.get("supply_road")
+    if s is not None and (s["iso_class"], s["speed_kmh"]) != ((j.get("design_road") or {}).get("iso_class"),
+                                                             (j.get("design_road") or {}).get("speed_kmh")):
+        lines.append(f"  supply road        {_road(s)} (design.supply; {LOOP_NAMES[s['prediction_model']]}, "
+                     f"Gaussian): RMS voltage {s['rms_voltage_predicted_v']:.3g} V, saturated "
+                     f"{100 * s['voltage_saturation_fraction_predicted']:.2f} % of the time")
+    if s is not None and "rms_voltage_bound_v" in s:
+        lines.append(f"  supply-aware       RMS voltage <= {s['rms_voltage_bound_v']:.4g} V and RMS force <= "
+                     f"{s['rms_force_bound_n']:.4g} N on {_road(s)}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:

@@ -713,11 +713,15 @@ def synthesize_comfort(params: Params, scheme: str) -> dict:
     Returns the fields of a :class:`~codegen.synthesis.design.Design` with mode "comfort" (which
     :func:`codegen.synthesis.design.synthesize` builds from them): ``rho``, ``gamma``,
     ``controller``, ``verification``, ``solver``, ``split_condition``, ``notes``, ``extra``. ``extra``
-    holds the Lyapunov predictions (full W_k) of the design model's loop (``design_model``:
-    "current_loop", the exact continuous PI loop, with ``design.comfort.current_loop_model``; else
-    "ideal_loop"): ``rms_body_acc_wk_predicted`` (m/s^2), ``avg_power_regen_w_predicted`` (W),
-    ``rms_voltage_predicted_v`` (V); the same with an ideal loop (``*_ideal_loop``) and with the
-    continuous loop (``*_current_loop``); ``controller_order`` (before/after reduction).
+    holds ``design_road`` (``iso_class``, ``speed_kmh``, intensity, power input: the configured
+    ``[road]``) and the Lyapunov predictions on it (full W_k) of the design model's loop
+    (``design_model``: "current_loop", the exact continuous PI loop, with
+    ``design.comfort.current_loop_model``; else "ideal_loop"): ``rms_body_acc_wk_predicted``
+    (m/s^2), ``avg_power_regen_w_predicted`` (W), ``rms_voltage_predicted_v`` (V),
+    ``voltage_saturation_fraction_predicted``; the same with an ideal loop (``*_ideal_loop``) and
+    with the continuous loop (``*_current_loop``); ``controller_order`` (before/after reduction).
+    The supply road's figures are added by :meth:`Design.to_json` under ``supply_road``
+    (docs/design-notes.md#json-roads).
 
     Raises
     ------
@@ -847,21 +851,25 @@ def _synthesize_comfort(params: Params, scheme: str, voltage_scale: float = 1.0)
     st_cl = st if cl_model else current_loop_statistics(params, ctrl)
     st_id = comfort_statistics(params, ctrl) if cl_model else st
     rr = params.road
+    # every road-dependent figure sits beside the road it is for: these are on design_road (the
+    # configured [road]); the supply road's voltage is under supply_road (docs/design-notes.md#json-roads)
     extra = {
+        "design_road": {"iso_class": rr.iso_class, "speed_kmh": rr.speed_kmh,
+                        "intensity_m2_s": road_intensity(params), "power_input_w": max_power_bound(params)},
+        "design_model": "current_loop" if cl_model else "ideal_loop",
         "rms_body_acc_wk_predicted": st.rms_body_acc_wk,
         "avg_power_regen_w_predicted": st.avg_power_regen_w,
         "rms_body_acc_predicted": st.rms_body_acc,
         "rms_stroke_predicted_m": st.rms_stroke,
         "rms_force_predicted_n": st.rms_force,
         "rms_voltage_predicted_v": st.rms_voltage,
+        "voltage_saturation_fraction_predicted": st.voltage_saturation_predicted,
         "rms_body_acc_wk_predicted_current_loop": st_cl.rms_body_acc_wk,
         "avg_power_regen_w_predicted_current_loop": st_cl.avg_power_regen_w,
         "rms_voltage_predicted_current_loop_v": st_cl.rms_voltage,
         "rms_body_acc_wk_predicted_ideal_loop": st_id.rms_body_acc_wk,
         "avg_power_regen_w_predicted_ideal_loop": st_id.avg_power_regen_w,
         "rms_voltage_predicted_ideal_loop_v": st_id.rms_voltage,
-        "design_model": "current_loop" if cl_model else "ideal_loop",
-        "voltage_saturation_predicted": st.voltage_saturation_predicted,
         "controller_order": {"before": int(full.A.shape[0]), "after": int(ctrl.A.shape[0])},
         "hankel_singular_values": hsv.tolist(),
         "min_damping_ratio_closed_loop": _min_damping(ver.closed_loop_poles),
@@ -870,8 +878,6 @@ def _synthesize_comfort(params: Params, scheme: str, voltage_scale: float = 1.0)
                         "energy_weight": cw.energy_weight},
             "min_power_w": cw.min_power_w, "voltage_rms_max_v": cw.voltage_rms_max,
             "peak_constraints": cw.peak_constraints, "hinf_bound": cw.hinf_bound,
-            "design_road": {"class": rr.iso_class, "speed_kmh": rr.speed_kmh,
-                            "intensity_m2_s": road_intensity(params), "power_input_w": max_power_bound(params)},
             "wk_design_order": cw.wk_design_order,
             "wk_design_max_gain_error_1_20hz": wk_approximation_error(cw.wk_design_order, 1.0, 20.0),
             "lmi_bounds": lm.bounds,

@@ -111,19 +111,47 @@ class Design:
             d["envelope"] = self.envelope.as_dict()
         d.update(_supply_json(self))
         d.update(self.extra)  # mode-specific: comfort's controller_order is {"before", "after"} reduction
+        if "supply_road" in d:
+            d["supply_road"] = d.pop("supply_road")  # last: after the design road's own figures
         return d
 
 
+def design_road(params: Params, mode: str) -> tuple[str, float]:
+    """(ISO 8608 class, speed km/h) of the road a mode designs for and reports its top-level
+    predictions on: comfort mode the configured ``[road]``, every other mode ``design.supply``'s
+    road (where the supply-aware design constrains the voltage; docs/design-notes.md#json-roads)."""
+    if mode == "comfort":
+        return params.road.iso_class, params.road.speed_kmh
+    return params.design.supply.iso_class, params.design.supply.speed_kmh
+
+
 def _supply_json(d: "Design") -> dict:
-    """controller_order, supply_aware and the predicted voltage on the design road (every design:
-    the closed-loop covariance, ideal current loop, Gaussian; docs/design-notes.md#supply-aware-design)."""
+    """controller_order, supply_aware, the supply voltage, ``supply_road`` (the road of
+    ``design.supply`` with the predicted voltage on it: every design, closed-loop covariance, ideal
+    current loop, Gaussian; docs/design-notes.md#supply-aware-design) and, beside ``design_road``,
+    the top-level voltage predictions on the mode's design road (:func:`design_road`). Comfort
+    mode's own ``extra`` supplies its design road and figures (of its design model's current loop);
+    a comfort design without them (one loaded from a file) gets the ideal-loop figures here.
+    Layout: docs/design-notes.md#json-roads."""
     from .supply import voltage_statistics
 
-    out: dict = {"controller_order": int(d.controller.A.shape[0]), "supply_aware": d.supply is not None}
-    if d.supply is not None:
-        out.update(d.supply)
-    elif d.verification.stable:
-        out.update(voltage_statistics(d.params, d.plant, d.controller).as_dict())
+    out: dict = {"controller_order": int(d.controller.A.shape[0]), "supply_aware": d.supply is not None,
+                 "supply_voltage_v": d.params.motor.supply_voltage}
+    if d.supply is None and not d.verification.stable:
+        return out
+    supply = dict(d.supply) if d.supply is not None else \
+        voltage_statistics(d.params, d.plant, d.controller).as_dict()
+    road = design_road(d.params, d.mode)
+    if road == (supply["iso_class"], supply["speed_kmh"]):
+        top = supply
+    else:
+        top = voltage_statistics(d.params, d.plant, d.controller, *road).as_dict()
+    if "design_road" not in d.extra:
+        out.update({"design_road": {"iso_class": top["iso_class"], "speed_kmh": top["speed_kmh"]},
+                    "design_model": top["prediction_model"],
+                    "rms_voltage_predicted_v": top["rms_voltage_predicted_v"],
+                    "voltage_saturation_fraction_predicted": top["voltage_saturation_fraction_predicted"]})
+    out["supply_road"] = supply
     return out
 
 
@@ -264,7 +292,8 @@ def _synthesize_supply(params: Params, scheme: str, mode: str, p: Plant, rho: fl
     if sup is None:
         s = params.design.supply
         result = {"scheme": scheme, "mode": mode, "feasible": False, "rho": rho, "supply_aware": True,
-                  "rms_voltage_bound_V": tg.sigma_max, "rms_force_bound_N": tg.force_sigma_max,
+                  "supply_road": {"iso_class": tg.iso_class, "speed_kmh": tg.speed_kmh,
+                                  "rms_voltage_bound_v": tg.sigma_max, "rms_force_bound_n": tg.force_sigma_max},
                   "solver": {"name": params.design.solver, "status": status}}
         raise InfeasibleDesign(
             f"{scheme} {mode} supply-aware: LMIs infeasible (solver status {status}) for "
@@ -274,8 +303,7 @@ def _synthesize_supply(params: Params, scheme: str, mode: str, p: Plant, rho: fl
     sol = sup.lmi
     label = f"{scheme} {mode} supply-aware"
     ver = _verified(params, label.split()[0], mode, p, sup.controller, rho, float(sol.gamma), sup.split_condition)
-    supply = check_supply(params, p, sup.controller, label)
-    supply["tau"] = sup.tau
+    supply = check_supply(params, p, sup.controller, label)  # tau: in solver
     notes.append(f"supply-aware (design.supply): RMS voltage <= {tg.sigma_max:.3g} V and RMS force <= "
                  f"{tg.force_sigma_max:.4g} N on class {tg.iso_class} at {tg.speed_kmh:g} km/h (ideal current "
                  f"loop), controller order {sup.controller.A.shape[0]} (integrator at the plant input)")

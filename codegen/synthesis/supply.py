@@ -231,10 +231,13 @@ class VoltageStatistics:
     supply_V: float
 
     def as_dict(self) -> dict:
-        return {"rms_voltage_predicted_V": self.rms_V,
+        """The road and the figures on it in one dict (``synth --json``'s ``supply_road``): every
+        number sits beside the road it belongs to (docs/design-notes.md#json-roads)."""
+        return {"iso_class": self.iso_class, "speed_kmh": self.speed_kmh,
+                "prediction_model": "ideal_loop",
+                "rms_voltage_predicted_v": self.rms_V,
                 "voltage_saturation_fraction_predicted": self.saturation_fraction,
-                "design_road": {"iso_class": self.iso_class, "speed_kmh": self.speed_kmh},
-                "supply_voltage_V": self.supply_V}
+                "supply_voltage_v": self.supply_V}
 
 
 def voltage_row(params: Params, p: Plant, k: StateSpace) -> np.ndarray:
@@ -363,7 +366,9 @@ def supply_envelope(params: Params, p: Plant):
 def check_supply(params: Params, p: Plant, k: StateSpace, label: str, rtol: float = 1e-3) -> dict:
     """Verify a supply-aware controller from its own closed loop (Lyapunov covariance, independent
     of the LMI variables) against what the LMIs promised: RMS voltage <= sigma_max and RMS force
-    <= force_sigma_max on the design road. Returns the JSON entries; raises VerificationError.
+    <= force_sigma_max on the design road. Returns the ``supply_road`` entry of ``synth --json``
+    (the road, its predictions and the bounds; units in lower-case key suffixes: _v volts, _n newtons);
+    raises VerificationError.
     """
     from ..errors import VerificationError
     from .verify import closed_loop, gramian
@@ -381,8 +386,8 @@ def check_supply(params: Params, p: Plant, k: StateSpace, label: str, rtol: floa
         raise VerificationError(
             f"{label}: verified RMS force {force_rms:.4g} N on class {tg.iso_class} at "
             f"{tg.speed_kmh:g} km/h exceeds the LMI bound {tg.force_sigma_max:.4g} N (design.supply)")
-    return {**st.as_dict(), "rms_voltage_bound_V": tg.sigma_max,
-            "voltage_limit_V": tg.limit, "voltage_limit_fraction_predicted": st.limit_fraction,
-            "rms_force_predicted_N": force_rms, "rms_force_bound_N": tg.force_sigma_max,
+    return {**st.as_dict(), "rms_voltage_bound_v": tg.sigma_max,
+            "voltage_limit_v": tg.limit, "voltage_limit_fraction_predicted": st.limit_fraction,
+            "rms_force_predicted_n": force_rms, "rms_force_bound_n": tg.force_sigma_max,
             "force_saturation_fraction_predicted": saturation_fraction(params.limits.umax, force_rms),
             "target_saturation": tg.target_fraction, "target_force_saturation": tg.force_fraction}
