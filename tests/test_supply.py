@@ -89,16 +89,22 @@ def test_design_json_covariance_independent_and_within_the_lmi_bound():
     j = d.to_json()
     assert j["supply_aware"] is True and j["controller_order"] == 6
     var = _independent_voltage_variance(prm, "S1", d.controller, "E", 60.0)
+    sr = j["supply_road"]
+    assert (sr["iso_class"], sr["speed_kmh"]) == ("E", 60.0)
     # Lyapunov covariance here (scipy) vs the code's: round-off x the closed loop's conditioning (1e-6 slack)
-    assert j["rms_voltage_predicted_V"] == pytest.approx(math.sqrt(var), rel=1e-6)
-    assert j["voltage_saturation_fraction_predicted"] == pytest.approx(
+    assert sr["rms_voltage_predicted_v"] == pytest.approx(math.sqrt(var), rel=1e-6)
+    assert sr["voltage_saturation_fraction_predicted"] == pytest.approx(
         2 * stats.norm.sf(prm.motor.supply_voltage / math.sqrt(var)), rel=1e-6)
+    # outside comfort mode the design road is the supply road: the top-level figures are the same
+    assert j["design_road"] == {"iso_class": "E", "speed_kmh": 60.0}
+    for key in ("rms_voltage_predicted_v", "voltage_saturation_fraction_predicted"):
+        assert j[key] == sr[key]
     tg = target(prm)
     assert math.sqrt(var) <= tg.sigma_max * (1 + 1e-3)          # what the LMI promised
     # the default (unconstrained) paper design on the same road needs far more voltage
     base = synthesize_cached(P.load(None), "S1", "paper").to_json()
     assert base["controller_order"] == 4 and base["supply_aware"] is False
-    assert base["rms_voltage_predicted_V"] > 3 * j["rms_voltage_predicted_V"]
+    assert base["supply_road"]["rms_voltage_predicted_v"] > 3 * sr["rms_voltage_predicted_v"]
 
 
 def test_verification_refuses_a_controller_beyond_the_bound():
@@ -212,12 +218,17 @@ def test_synth_json_save_and_design_file_round_trip(tmp_path, capsys):
     assert main(["synth", "--scheme", "S1", "--supply-aware", "--json", "--save", str(f)]) == 0
     j = json.loads(capsys.readouterr().out)
     assert j["controller_order"] == 6 and j["supply_aware"] is True
-    assert 0 < j["voltage_saturation_fraction_predicted"] <= 0.1 + 1e-9      # the default target
-    assert j["rms_voltage_predicted_V"] <= j["rms_voltage_bound_V"] * (1 + 1e-3)
+    sr = j["supply_road"]
+    assert (sr["iso_class"], sr["speed_kmh"]) == ("E", 60.0)
+    assert 0 < sr["voltage_saturation_fraction_predicted"] <= 0.1 + 1e-9      # the default target
+    # the LMI bound with the design check's 1e-3 relative slack
+    assert sr["rms_voltage_predicted_v"] <= sr["rms_voltage_bound_v"] * (1 + 1e-3)
+    assert sr["rms_force_predicted_n"] <= sr["rms_force_bound_n"] * (1 + 1e-3)
     assert j["design_road"] == {"iso_class": "E", "speed_kmh": 60.0}
     d = load_design(f, supply_params())
     # the same design's figure recomputed after the file round trip (controller to 10 digits): 1e-9
-    assert d.supply["rms_voltage_predicted_V"] == pytest.approx(j["rms_voltage_predicted_V"], rel=1e-9)
+    assert d.supply["rms_voltage_predicted_v"] == pytest.approx(sr["rms_voltage_predicted_v"], rel=1e-9)
+    assert d.to_json()["supply_road"].keys() == sr.keys()
     with pytest.raises(DesignFileError, match="design.supply"):
         load_design(f, P.load(None))
 
@@ -240,12 +251,20 @@ def test_report_supply_section_predicted_and_measured():
     assert [r["label"] for r in rows] == ["S1"]
     r = rows[0]
     e = metrics(sim_run(prm, "S1", R.iso8608("E", 60.0, 5.0, 0), "paper", design=d), prm)
-    assert r["measured_design_road"] == e["voltage_saturation_fraction"]
+    sr, rp = r["supply_road"], r["report_road"]
+    assert (sr["iso_class"], sr["speed_kmh"], rp["iso_class"], rp["speed_kmh"]) == ("E", 60.0, "C", 30.0)
+    assert sr["voltage_saturation_fraction"] == e["voltage_saturation_fraction"]
+    assert sr["rms_body_acc_wk"] == e["rms_body_acc_wk"]
+    assert rp["voltage_saturation_fraction"] == res["road"][1].metrics["voltage_saturation_fraction"]
     # the report quotes the same number the JSON carries: round-off only
-    assert r["predicted_design_road"] == pytest.approx(
+    assert sr["voltage_saturation_fraction_predicted"] == pytest.approx(
         voltage_statistics(prm, d.plant, d.controller, "E", 60.0).saturation_fraction, rel=1e-12)
+    # the report road's prediction recomputed independently (Lyapunov written here): 1e-6 as above
+    assert rp["rms_voltage_predicted_v"] == pytest.approx(
+        math.sqrt(_independent_voltage_variance(prm, "S1", d.controller, "C", 30.0)), rel=1e-6)
     res["supply"] = rows
     text = "\n".join(REP._supply_lines(prm, res))
-    assert f"| S1 | 6 | {100 * r['predicted_design_road']:.1f} % | {100 * r['measured_design_road']:.1f} % |" in text
+    assert (f"| S1 | 6 | {100 * sr['voltage_saturation_fraction_predicted']:.1f} % | "
+            f"{100 * sr['voltage_saturation_fraction']:.1f} % |") in text
     passive_wk = res["road"][0].metrics["rms_body_acc_wk"]
-    assert ("worse than passive with the constraint: S1" in text) == (r["rms_body_acc_wk_report_road"] > passive_wk)
+    assert ("worse than passive with the constraint: S1" in text) == (rp["rms_body_acc_wk"] > passive_wk)
