@@ -387,7 +387,7 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
     results.sort(key=lambda r: (r["avg_power_regen_w_predicted"], r["rms_body_acc_wk_predicted"]))
     passive = rr_[0][0]
     paper = {s: res for (_, s), (res, _) in zip(REFERENCES[1:], rr_[1:])}
-    front = {"road": {"kind": "iso8608", "class": rr.iso_class, "speed_kmh": rr.speed_kmh,
+    front = {"road": {"kind": "iso8608", "iso_class": rr.iso_class, "speed_kmh": rr.speed_kmh,
                       "duration_s": rr.duration, "seed": rr.seed,
                       "intensity_m2_s": road.info["velocity_psd_one_sided"] / 2, "power_input_w": pin},
              "scheme": scheme,
@@ -518,7 +518,7 @@ def figure_png(front: dict) -> bytes:
     rd = front["road"]
     ax.set_xlabel("recovered power -u v - u^2 R / phi^2 (W)")
     ax.set_ylabel("W_k-weighted RMS body acceleration (m/s^2)")
-    ax.set_title(f"Comfort vs energy: ISO 8608 class {rd['class']}, {rd['speed_kmh']:g} km/h, "
+    ax.set_title(f"Comfort vs energy: ISO 8608 class {rd['iso_class']}, {rd['speed_kmh']:g} km/h, "
                  f"{rd['duration_s']:g} s, seed {rd['seed']}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
@@ -589,7 +589,7 @@ def markdown(front: dict, figure: str = "comfort_energy.png") -> str:
     s = summary(front)
     pas, rd = s["passive_wk"], front["road"]
     L = ["## Comfort versus energy", "",
-         f"`--mode comfort` designs (docs/design-notes.md#comfort-energy-design) on ISO 8608 class {rd['class']} at "
+         f"`--mode comfort` designs (docs/design-notes.md#comfort-energy-design) on ISO 8608 class {rd['iso_class']} at "
          f"{rd['speed_kmh']:g} km/h, swept over recovered power (epsilon constraint) with the RMS winding "
          f"voltage at most {front['bounds']['voltage_rms_max_v']} V (design model's current loop); every point emitted "
          f"as float C and simulated in the two-layer loop (SIL) for {rd['duration_s']:g} s, seed {rd['seed']}. "

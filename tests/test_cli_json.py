@@ -332,7 +332,7 @@ def test_pareto_json(tmp_path):
     out = tmp_path / "front"
     obj = run_json("pareto", "--points", "2", "--duration", "2", "--out", str(out))
     assert {"road", "points", "passive", "paper"} <= set(obj)
-    assert obj["road"]["class"] == "C" and obj["road"]["duration_s"] == 2.0
+    assert obj["road"]["iso_class"] == "C" and obj["road"]["duration_s"] == 2.0
     assert len(obj["points"]) == 2 and set(obj["paper"]) == {"S1", "S2", "S3"}
     for p in obj["points"]:
         assert {"weights", "rms_body_acc_wk", "rms_body_acc", "avg_power_regen_w", "peak_stroke_ratio_bump",

@@ -88,7 +88,7 @@ def test_limit_entry_bounds_the_front_and_is_reported():
     f["paper"]["S2"] = f["paper"]["S3"] = f["paper"]["S1"]
     f["passive"]["passive-short"] = f["passive"]["passive"]
     f["bounds"] = {"voltage_rms_max_v": 22.0}
-    f["road"] = {"class": "C", "speed_kmh": 30.0, "duration_s": 60.0, "seed": 0, "power_input_w": 42.11}
+    f["road"] = {"iso_class": "C", "speed_kmh": 30.0, "duration_s": 60.0, "seed": 0, "power_input_w": 42.11}
     lim = pareto.limit_entry(prm, f)
     json.dumps(lim, allow_nan=False)
     u5 = 48.0 / NormalDist().inv_cdf(1 - 0.05 / 2)
@@ -120,7 +120,7 @@ def test_limit_entry_without_a_voltage_budget():
     f = _front()
     f["paper"]["S2"] = f["paper"]["S3"] = f["paper"]["S1"]
     f["bounds"] = {"voltage_rms_max_v": None}
-    f["road"] = {"class": "C", "speed_kmh": 30.0, "duration_s": 60.0, "seed": 0, "power_input_w": 42.11}
+    f["road"] = {"iso_class": "C", "speed_kmh": 30.0, "duration_s": 60.0, "seed": 0, "power_input_w": 42.11}
     lim = pareto.limit_entry(P.load(None), f)
     assert lim["best_comfort"]["at_budget"]["rms_body_acc_wk_bound"] == 0.0  # the unconstrained infimum
     s1 = lim["at_s1_power"]
