@@ -79,9 +79,8 @@ def _road_lines(j: dict) -> list[str]:
                     f"{100 * j['voltage_saturation_fraction_predicted']:.2f} % of the time")
         src = "[road]" if j.get("mode") == "comfort" else "design.supply"
         lines.append(f"  design road        {_road(r)} ({src}; {loop}, Gaussian): " + ", ".join(figs))
-    s = j.get("supply_road")
-    if s is not None and (s["iso_class"], s["speed_kmh"]) != ((j.get("design_road") or {}).get("iso_class"),
-                                                             (j.get("design_road") or {}).get("speed_kmh")):
+    s, r = j.get("supply_road"), j.get("design_road") or {}
+    if s is not None and (s["iso_class"], s["speed_kmh"]) != (r.get("iso_class"), r.get("speed_kmh")):
         lines.append(f"  supply road        {_road(s)} (design.supply; {LOOP_NAMES[s['prediction_model']]}, "
                      f"Gaussian): RMS voltage {s['rms_voltage_predicted_v']:.3g} V, saturated "
                      f"{100 * s['voltage_saturation_fraction_predicted']:.2f} % of the time")

@@ -141,12 +141,10 @@ def _supply_json(d: "Design") -> dict:
         return out
     supply = dict(d.supply) if d.supply is not None else \
         voltage_statistics(d.params, d.plant, d.controller).as_dict()
-    road = design_road(d.params, d.mode)
-    if road == (supply["iso_class"], supply["speed_kmh"]):
-        top = supply
-    else:
-        top = voltage_statistics(d.params, d.plant, d.controller, *road).as_dict()
     if "design_road" not in d.extra:
+        road = design_road(d.params, d.mode)
+        top = supply if road == (supply["iso_class"], supply["speed_kmh"]) else \
+            voltage_statistics(d.params, d.plant, d.controller, *road).as_dict()
         out.update({"design_road": {"iso_class": top["iso_class"], "speed_kmh": top["speed_kmh"]},
                     "design_model": top["prediction_model"],
                     "rms_voltage_predicted_v": top["rms_voltage_predicted_v"],
