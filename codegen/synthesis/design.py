@@ -73,8 +73,8 @@ class Design:
     notes: tuple[str, ...] = field(default_factory=tuple)
     extra: dict = field(default_factory=dict)  # mode-specific results (comfort: predictions, orders)
     supply: dict | None = None
-    """Supply-aware designs: the verified voltage/force statistics on the design road
-    (:func:`codegen.synthesis.supply.check_supply`); None otherwise."""
+    """Supply-aware designs: the verified voltage/force statistics on ``design.supply``'s road with
+    that road (:func:`codegen.synthesis.supply.check_supply`; ``to_json``'s ``supply_road``); None otherwise."""
 
     @property
     def plant(self) -> Plant:
