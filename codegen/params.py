@@ -165,6 +165,11 @@ class Comfort:
                               "first (unequilibrated) solve usually stops on stalled steps in 30-40 "
                               "iterations before reaching it; the tolerance decides where the equilibrated "
                               "fallback stops (docs/design-notes.md#comfort-energy-design)"))
+    fill_voltage_budget: bool = field(default=False, metadata=_bool(
+        "redesign once at a model voltage budget scaled up by the share of voltage_rms_max the first "
+        "design's exact PI loop leaves unused (the LMI certificate is conservative where the solver "
+        "stops), kept only when its exact loop stays within voltage_rms_max and its W_k RMS is lower: "
+        "one more design; the front uses it at S1's power (docs/design-notes.md#comfort-energy-design)"))
     reduced_order: int = field(default=6, metadata=_int(
         0, 64, doc="balanced truncation of the controller to at most this many states (0: no "
                    "reduction); the reduced closed loop is verified again. 6: the default design's 8 "

@@ -7,7 +7,8 @@ tie-breaker), both under the configured RMS-voltage constraint; their predicted 
 P_lo, P_hi bound the front. Then ``points`` designs minimise W_k comfort subject to
 P_regen >= P_j for P_j evenly spaced in [max(P_lo, min_power), P_lo + :data:`TOP` (P_hi - P_lo)]
 (the first one at P_lo is the best-comfort design itself); the interior level nearest the power
-of S1 paper mode simulated on the same road is moved onto it (:func:`with_paper_level`). The power constraint is guaranteed by
+of S1 paper mode simulated on the same road is moved onto it (:func:`with_paper_level`) and designed
+with ``design.comfort.fill_voltage_budget`` (:data:`PAPER_LEVEL_FILL`). The power constraint is guaranteed by
 the LMIs for the design model's current loop (``design.comfort.current_loop_model``, default: the
 lower layer as a first-order lag; a convex bound through the exact power identity);
 every point is then emitted as float C, compiled, and simulated in the two-layer loop; the metrics
@@ -41,6 +42,14 @@ from .params import Params, override
 ROADS = ("iso8608",)      # the road kinds a front is designed for (white road velocity)
 MAX_POWER_WEIGHT = 1.0  # m^2/s^4/W: the loss term (~30 W) then outweighs comfort (~0.5 m^2/s^4) 60-fold
 TOP = 0.97                # fraction of [P_lo, P_hi] spanned (the last 3 % are numerically delicate)
+# design.comfort.fill_voltage_budget at the point at S1's power: its first design's exact loop uses
+# 21.7-22.0 V of the 23 V budget, the redesign 22.5-22.7 V, and the simulated W_k RMS goes from
+# 0.7065-0.7081 to 0.7054-0.7059 m/s^2 (0.95 x S1's 0.7474 = 0.7100) over 8 perturbed solves, its
+# power from 10.98-11.05 W to 11.03-11.07 W (S1's 10.94 W), saturation 4.1-4.4 %
+# (docs/design-notes.md#comfort-energy-design). Not at the other points: at best comfort the
+# redesign's prediction is better but its simulation worse (0.5964 against 0.5951 m/s^2, 4.4 %
+# saturated: more clipping), and one more design per point would cost the front 50 % more time.
+PAPER_LEVEL_FILL = True
 CSV_COLUMNS = ("index", "min_power_w", "energy_weight", "rms_body_acc_wk", "rms_body_acc",
                "avg_power_regen_w", "rms_body_acc_wk_predicted", "avg_power_regen_w_predicted",
                "peak_stroke_ratio_bump", "constraints_ok_bump", "rms_stroke_m", "voltage_saturation_fraction",
@@ -181,7 +190,8 @@ def _point_of(p: Params, d, road, bump_road) -> dict:
     cw = p.design.comfort
     out.update({
         "weights": {"stroke_weight": cw.stroke_weight, "force_weight": cw.force_weight,
-                    "energy_weight": cw.energy_weight, "min_power_w": cw.min_power_w},
+                    "energy_weight": cw.energy_weight, "min_power_w": cw.min_power_w,
+                    "fill_voltage_budget": cw.fill_voltage_budget},
         "rms_body_acc_wk_predicted": d.extra["rms_body_acc_wk_predicted"],
         "avg_power_regen_w_predicted": d.extra["avg_power_regen_w_predicted"],
         "rms_voltage_predicted_v": d.extra["rms_voltage_predicted_v"],
@@ -353,10 +363,13 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
             raise ConfigError("--min-power", min_power, f"allowed <= {p_hi:.4g} W, the most a design with "
                               f"design.comfort.voltage_rms_max = {params.design.comfort.voltage_rms_max} V "
                               "recovers on this road")
-        demands = _levels(p_lo, p_hi, points, min_power)
-        demands = with_paper_level(demands, p_lo, s1_ref[0]["avg_power_regen_w"])
+        grid = _levels(p_lo, p_hi, points, min_power)
+        demands = with_paper_level(grid, p_lo, s1_ref[0]["avg_power_regen_w"])
+        # the point at S1's power uses the voltage its first design leaves unused (PAPER_LEVEL_FILL)
+        fill = override(base, "design.comfort", fill_voltage_budget=PAPER_LEVEL_FILL)
+        prms = [fill if dm != g else base for g, dm in zip(grid, demands)]
         reuse = demands[0] is None and best["point"] is not None
-        jobs = [("point", base, scheme, dm) for dm in (demands[1:] if reuse else demands)]
+        jobs = [("point", p, scheme, dm) for p, dm in zip(prms, demands)][1 if reuse else 0:]
         t = time.perf_counter()
         if reuse:
             tick(("point",))

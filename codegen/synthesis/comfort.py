@@ -726,7 +726,7 @@ def synthesize_comfort(params: Params, scheme: str) -> dict:
     VerificationError : the recovered (or reduced) controller misses what the LMIs promised.
     """
     try:
-        return _with_voltage_margin(params, scheme)
+        return _with_filled_budget(params, scheme, _with_voltage_margin(params, scheme))
     except InfeasibleDesign as exc:
         status = str(((exc.result or {}).get("solver") or {}).get("status", ""))
         if not (params.design.comfort.current_loop_model and status.startswith("solver_error")):
@@ -739,6 +739,43 @@ def synthesize_comfort(params: Params, scheme: str) -> dict:
 
 
 VOLTAGE_RETRIES = 2  # redesigns at a tighter model budget when the exact loop needs more voltage
+# design.comfort.fill_voltage_budget: redesign when the exact loop uses less than FILL_BELOW of the
+# budget, at a model budget scaled by FILL_TARGET x budget / (exact-loop voltage). At S1's power
+# the first design's exact loop uses 21.7-22.0 V of 23 V; the redesign 22.5-22.7 V (never above
+# 23 V in 8 perturbed solves), docs/design-notes.md#comfort-energy-design
+FILL_BELOW = 0.97
+FILL_TARGET = 0.995
+
+
+def _with_filled_budget(params: Params, scheme: str, out: dict) -> dict:
+    """``out`` (a design by :func:`_with_voltage_margin`), or with ``design.comfort.
+    fill_voltage_budget`` a redesign that uses the voltage the first one leaves unused: the LMIs
+    bound the RMS voltage through a Lyapunov certificate that the stalled solve leaves loose (at
+    S1's power the recovered controller's exact loop uses 21.7 V of a 23 V budget), so the budget is
+    scaled up by FILL_TARGET x budget / (exact-loop voltage) for one more design, which is kept only
+    if its exact loop meets the configured budget itself (no tolerance) and its W_k RMS is lower.
+    The budget then holds by verification (exact Lyapunov, continuous loop), not by the LMIs."""
+    cw = params.design.comfort
+    if not (cw.fill_voltage_budget and cw.voltage_rms_max is not None and cw.current_loop_model):
+        return out
+    budget, used = cw.voltage_rms_max, out["extra"]["rms_voltage_predicted_v"]
+    if out["extra"].get("design_model") != "current_loop" or used >= FILL_BELOW * budget or any(
+            "designed at a model budget" in n for n in out["notes"]):
+        return out
+    scale = FILL_TARGET * budget / used
+    try:
+        new = _synthesize_comfort(params, scheme, scale)
+    except (InfeasibleDesign, VerificationError):  # LoopModelVoltageError included: keep the first
+        return out
+    e, e0 = new["extra"], out["extra"]
+    if e["rms_voltage_predicted_v"] > budget or e["rms_body_acc_wk_predicted"] >= e0["rms_body_acc_wk_predicted"]:
+        return out
+    note = (f"fill_voltage_budget: the first design's exact PI loop used {used:.4g} V of "
+            f"design.comfort.voltage_rms_max = {budget:g} V; redesigned at a model budget of "
+            f"{scale * budget:.4g} V: exact loop {e['rms_voltage_predicted_v']:.4g} V, W_k RMS "
+            f"{e0['rms_body_acc_wk_predicted']:.4f} -> {e['rms_body_acc_wk_predicted']:.4f} m/s^2 (the budget "
+            "holds by the exact-loop verification, the LMIs certify the model budget)")
+    return {**new, "notes": (note, *new["notes"])}
 
 
 def _with_voltage_margin(params: Params, scheme: str) -> dict:
