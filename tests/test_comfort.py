@@ -127,24 +127,59 @@ def test_prediction_matches_sil_of_generated_c_where_supply_is_inactive(low_volt
     assert e["rms_voltage_predicted_v"] <= 12.0 * (1 + C.LOOP_MODEL_TOLERANCE)
 
 
-def test_high_power_point_prediction_matches_sil():
-    """At S1's power (11 W demanded) the current-loop design model predicts the simulated power and
-    W_k RMS of the generated C within 5 %, where the ideal-loop design over-predicted the power by
-    10-15 % (docs/design-notes.md#comfort-energy-design), and beats S1's W_k RMS (0.747 m/s^2)."""
+@pytest.fixture(scope="module")
+def s1_simulated():
+    """S1 paper mode in the two-layer loop on the design road (class C, 30 km/h, 60 s, seed 0): the
+    reference of issue 10's acceptance at S1's power, simulated here as report.md does (10.94 W,
+    0.7474 m/s^2 when measured)."""
+    from codegen.simulate import run
+    prm = P.load(None)
+    return metrics(run(prm, "S1", R.iso8608("C", 30.0, 60.0, 0)), prm)
+
+
+def test_high_power_point_prediction_matches_sil(s1_simulated):
+    """The front's point at S1's power (codegen.pareto: the demand at S1's simulated power, designed
+    with fill_voltage_budget): the current-loop design model predicts the simulated power and W_k RMS
+    of the generated C within 5 %, where the ideal-loop design over-predicted the power by 10-15 %
+    (docs/design-notes.md#comfort-energy-design), and issue 10's acceptance holds: the simulated
+    power at least S1's, the W_k RMS at least 5 % below S1's."""
     from codegen.pareto import simulate_design
-    prm = _prm(min_power_w=10.9)
+    p_s1, wk_s1 = s1_simulated["avg_power_regen_w"], s1_simulated["rms_body_acc_wk"]
+    prm = _prm(min_power_w=p_s1, fill_voltage_budget=True)
     d = synthesize_cached(prm, "S1", "comfort")
+    assert any(n.startswith("fill_voltage_budget:") for n in d.notes)  # the redesign was kept
     m = simulate_design(prm, d, R.iso8608("C", 30.0, 60.0, 0), R.bump(prm))
     e = d.extra
-    # issue 10's "within 5 %"; measured 2.2 % (power) and 1.0 % (W_k) at this point
+    # issue 10's "within 5 %"; measured 1.5 % (power) and 0.8 % (W_k) at this point
     assert e["avg_power_regen_w_predicted"] == pytest.approx(m["avg_power_regen_w"], rel=0.05)
     assert e["rms_body_acc_wk_predicted"] == pytest.approx(m["rms_body_acc_wk"], rel=0.05)
-    assert m["avg_power_regen_w"] >= 10.9  # S1's simulated power (report.md, paper mode); measured 10.93 W
-    # measured 5.5 % below S1 (0.7056 m/s^2); 4 % asserted so the solver's last digits on another
-    # machine cannot fail it (its stopping point moves the W_k by up to 0.4 %); S1's 0.747 from
-    # report.md's table
-    assert m["rms_body_acc_wk"] < 0.96 * 0.747
+    # the demand lands above S1's power: measured 11.03-11.07 W against 10.94 W over 8 perturbed
+    # solves (demand x (1 +- 1e-4 ... 3e-3), tie_break +-2 %; docs/design-notes.md#comfort-energy-design)
+    assert m["avg_power_regen_w"] >= p_s1
+    # issue 10's 5 %: measured 0.7054-0.7059 m/s^2 over the same 8 solves against 0.95 x 0.7474 =
+    # 0.7100, a margin of 0.6 %, ten times their spread (without fill_voltage_budget: 0.7065-0.7081)
+    assert m["rms_body_acc_wk"] <= 0.95 * wk_s1
     assert m["constraints_ok_bump"]
+    assert m["voltage_saturation_fraction"] <= 0.05  # the supply's 5 %; measured 4.1-4.4 %
+
+
+def test_fill_voltage_budget_uses_the_voltage_left_unused_within_the_budget(s1_simulated):
+    """fill_voltage_budget: where the first design's exact PI loop leaves part of the RMS voltage
+    budget unused (the LMI certificate is loose where the solver stops), the redesign uses more of it
+    but not more than the budget (exact loop, no tolerance), meets the power demand on its design
+    model and on the exact loop, and has a lower W_k RMS (both verified with the full W_k)."""
+    p_s1 = s1_simulated["avg_power_regen_w"]
+    budget = P.load(None).design.comfort.voltage_rms_max
+    plain = synthesize_cached(_prm(min_power_w=p_s1), "S1", "comfort").extra
+    filled = synthesize_cached(_prm(min_power_w=p_s1, fill_voltage_budget=True), "S1", "comfort").extra
+    assert plain["rms_voltage_predicted_v"] < C.FILL_BELOW * budget  # the precondition; measured 21.7 V
+    assert plain["rms_voltage_predicted_v"] < filled["rms_voltage_predicted_v"] <= budget
+    assert filled["rms_body_acc_wk_predicted"] < plain["rms_body_acc_wk_predicted"]
+    # the exact loop meets the demand within the first-order loop model's error (measured 11.21 W)
+    assert filled["avg_power_regen_w_predicted"] >= p_s1 * (1 - C.LOOP_MODEL_TOLERANCE)
+    # without a budget there is nothing to fill: the same design as without the option
+    free = synthesize_cached(_prm(min_power_w=p_s1, voltage_rms_max=None, fill_voltage_budget=True), "S1", "comfort")
+    assert not any(n.startswith("fill_voltage_budget:") for n in free.notes)
 
 
 def _solve_and_verify(prm, settings=None):

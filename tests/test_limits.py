@@ -91,10 +91,18 @@ def _sdp_bound(prm, umax: float, pmin: float | None) -> float:
     return math.sqrt(pr.value)
 
 
-@pytest.mark.parametrize("umax, pmin", [(24.49, None), (24.49, 10.9), (22.0, 0.0), (48.0, None)])
+# S1 paper mode's simulated power on the design road (W; report.md, tests/test_comfort.py simulates
+# it: 10.93802 W): the front's point at S1's power demands it
+S1_POWER_W = 10.938
+
+
+@pytest.mark.parametrize("umax, pmin", [(24.49, None), (24.49, 10.9), (22.0, 0.0), (48.0, None),
+                                        (23.0, S1_POWER_W)])
 def test_primal_sdp_reaches_the_dual_bound(prm, umax, pmin):
     """(a) Strong duality: the covariance SDP's optimum (the best linear state feedback, a primal
-    feasible design) equals the dual bound; both constraints active at 10.9 W and at 0 W."""
+    feasible design) equals the dual bound; both constraints active at 10.9 W, at 0 W and at S1's
+    power with the default 23 V budget (the bound the front's point at S1's power is measured against,
+    docs/design-notes.md#comfort-limit)."""
     b = Lm.comfort_limit(prm, voltage_rms_max=umax, min_power_w=pmin)
     assert b["feasible"]
     assert _sdp_bound(prm, umax, pmin) == pytest.approx(b["rms_body_acc_wk_bound"], rel=SDP_REL)
@@ -194,6 +202,22 @@ def test_comfort_mode_design_lies_above_the_bound(prm):
                       e["avg_power_regen_w_predicted"])
     _on_feasible_side(prm, e["rms_body_acc_wk_predicted"], prm.design.comfort.voltage_rms_max,
                       e["avg_power_regen_w_predicted"])
+
+
+def test_front_point_at_s1_power_lies_above_the_bound(prm):
+    """(c) The front's point at S1's power (codegen.pareto: demand at S1's power, fill_voltage_budget)
+    on the feasible side of the bound at its own voltage and power (exact PI loop, a causal voltage
+    law of this model) and at the default 23 V budget and S1's power; measured 0.7116 against
+    0.7012 m/s^2 (1.5 % above the bound: the room left, docs/design-notes.md#comfort-limit)."""
+    from codegen.synthesis import synthesize_cached
+    p = P.override(prm, "design.comfort", min_power_w=S1_POWER_W, fill_voltage_budget=True)
+    e = synthesize_cached(p, "S1", "comfort").extra
+    _on_feasible_side(prm, e["rms_body_acc_wk_predicted"], e["rms_voltage_predicted_v"],
+                      e["avg_power_regen_w_predicted"])
+    b = _on_feasible_side(prm, e["rms_body_acc_wk_predicted"], prm.design.comfort.voltage_rms_max, S1_POWER_W)
+    # the issue's 5 % below S1 (0.95 x 0.7474 = 0.710 simulated) is above what any controller reaches
+    # at that power and budget: the acceptance point is not beyond the physics
+    assert b < 0.95 * 0.7474
 
 
 def test_bound_is_monotone_in_the_voltage_budget_and_the_power_demand(prm):

@@ -173,10 +173,14 @@ def test_front_is_the_same_in_process_and_on_two_workers():
     want = [p_lo + pareto.TOP * (p_hi - p_lo) * j / 2 for j in (1, 2)]
     # the interior level nearest S1 paper mode's simulated power moved onto it (module docstring)
     p_s1 = one["paper"]["S1"]["avg_power_regen_w"]
-    if p_lo < p_s1 < want[-1]:
+    moved = p_lo < p_s1 < want[-1]
+    if moved:
         want[0] = p_s1
     # the levels computed here by the docstring's formula: round-off only (default rel 1e-6)
     assert sorted(demands[1:]) == pytest.approx(sorted(want))
+    # the point at S1's power, and only it, is designed with fill_voltage_budget (PAPER_LEVEL_FILL)
+    fills = [p["weights"]["fill_voltage_budget"] for p in one["points"]]
+    assert fills == [moved and p["weights"]["min_power_w"] == p_s1 for p in one["points"]]
     for tm in (t1, t2):
         # two bounds (the first is the first point), the other points, four references
         assert [len(tm["tasks"][k]) for k in ("bound", "point", "reference")] == [2, 2, 4]
