@@ -226,8 +226,9 @@ def test_unequilibrated_solve_is_faster_and_no_worse_than_the_equilibrated_one()
     # measured 37 against 202 iterations; half asserted so a few iterations more on another
     # machine's BLAS cannot fail it
     assert fast["iterations"] < 0.5 * slow["iterations"]
-    # measured 0.2 % lower W_k; the 5e-4 is the front's margin at S1's power (issue 10: 0.7097
-    # against 0.7079, docs/design-notes.md#comfort-energy-design), which a change must not eat
+    # measured 0.12-0.32 % lower W_k at demands 10.9 W x (1 - 1e-4 ... 1 + 3e-3) (0.22 % here): no
+    # worse, with 5e-4 allowed for another machine's stall, a tenth of the front's 0.6 % margin at
+    # S1's power (docs/design-notes.md#comfort-energy-design, "At S1's power")
     assert wk_fast <= wk_slow * (1 + 5e-4)
     # both meet the demand on the exact loop within the first-order loop model's error
     assert min(p_fast, p_slow) >= 10.9 * (1 - C.LOOP_MODEL_TOLERANCE)
