@@ -7,7 +7,7 @@
  * Sampling  : upper 1000 Hz (tustin), current loop 10000 Hz
  * Realization: modal, cond(T) 268; sampled closed loop max |z| = 0.995635
  * Precision : float (target host)
- * Inputs    : sha256 83c2a2c55abcd96b773cd6fd7bf00242ee42ae58f449879fc4778666a53221a1
+ * Inputs    : sha256 37e8d99a3dff35513d260c84ee358dfe92c6e57e71dd446dace50f2a7bc71b45
  *
  * Guarantee (paper mode): heuristic (docs/design-notes.md#gamma-placement): gamma^2 on the w
  * block of the bounded-real LMI and the lumped peak LMI with corner I bound only ||T_z4||_g <
