@@ -743,7 +743,7 @@ VOLTAGE_RETRIES = 2  # redesigns at a tighter model budget when the exact loop n
 # budget, at a model budget scaled by FILL_TARGET x budget / (exact-loop voltage). At S1's power
 # the first design's exact loop uses 21.7-22.0 V of 23 V; the redesign 22.5-22.7 V (never above
 # 23 V in 8 perturbed solves), docs/design-notes.md#comfort-energy-design
-FILL_BELOW = 0.97
+FILL_BELOW = 0.99   # within 1 % of the budget already: nothing worth a second design
 FILL_TARGET = 0.995
 
 
