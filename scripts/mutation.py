@@ -271,6 +271,11 @@ MUTANTS: list[Mutant] = [
       "    if st.rms_V > tg.sigma_max * (1 + rtol):", "    if False:",
       "a controller whose RMS winding voltage exceeds the supply-aware bound is accepted",
       ["tests/test_supply.py"]),
+    M("fill-budget-unchecked", "codegen/synthesis/comfort.py",
+      '    if e["rms_voltage_predicted_v"] > budget or e["rms_body_acc_wk_predicted"] >= e0["rms_body_acc_wk_predicted"]:',
+      '    if e["rms_body_acc_wk_predicted"] >= e0["rms_body_acc_wk_predicted"]:',
+      "fill_voltage_budget keeps a redesign whose exact loop exceeds the configured voltage budget",
+      ["tests/test_comfort.py"]),
 ]
 
 # Why a survivor survives, once known (an equivalent mutant, or the test added for it).

@@ -182,6 +182,26 @@ def test_fill_voltage_budget_uses_the_voltage_left_unused_within_the_budget(s1_s
     assert not any(n.startswith("fill_voltage_budget:") for n in free.notes)
 
 
+def test_fill_voltage_budget_keeps_the_first_design_when_the_redesign_misses_the_budget(monkeypatch, s1_simulated):
+    """The redesign is kept only if its exact loop meets the configured budget itself: forced here
+    by reporting the redesign's exact-loop voltage 1 % above the budget; the first design comes back
+    unchanged (the same W_k, no fill note)."""
+    real = C._synthesize_comfort
+
+    def over(params, scheme, voltage_scale=1.0):
+        out = real(params, scheme, voltage_scale)
+        if voltage_scale > 1.0:
+            out["extra"]["rms_voltage_predicted_v"] = 1.01 * params.design.comfort.voltage_rms_max
+        return out
+
+    monkeypatch.setattr(C, "_synthesize_comfort", over)
+    prm = _prm(min_power_w=s1_simulated["avg_power_regen_w"])
+    first = C.synthesize_comfort(prm, "S1")
+    kept = C.synthesize_comfort(P.override(prm, "design.comfort", fill_voltage_budget=True), "S1")
+    assert not any(n.startswith("fill_voltage_budget:") for n in kept["notes"])
+    assert kept["extra"]["rms_body_acc_wk_predicted"] == first["extra"]["rms_body_acc_wk_predicted"]
+
+
 def _solve_and_verify(prm, settings=None):
     """(ComfortLmi, problem attempts, W_k RMS and power of the recovered full-order controller on
     the exact continuous loop with the full W_k): the LMIs as synthesize_comfort solves them (no
