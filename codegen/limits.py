@@ -52,11 +52,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import brentq
-from scipy.stats import norm
 
 from .errors import ConfigError, VerificationError
 from .params import Params
 from .plant import quarter_car
+from .synthesis import h2
+from .synthesis.verify import gramian  # the stationary covariance of x' = A x + Bw w, w unit-intensity white
 
 STATE_NAMES = ("stroke", "body_velocity", "tyre_deflection", "wheel_velocity", "current") + tuple(
     f"wk_{i}" for i in range(1, 9))
@@ -134,16 +135,10 @@ def limit_model(params: Params, input_name: str = "voltage") -> LimitModel:
     rows["loss"] = (np.vstack([math.sqrt(veh.cs) * rows["v"][0], math.sqrt(m.resistance) * rows["I"][0]]),
                     np.vstack([[0.0], math.sqrt(m.resistance) * rows["I"][1]]))
     # state scaling: RMS of each state with the winding shorted (U = 0) or I = 0: a stable loop
-    S = _lyap(A, Bw)
+    S = gramian(A, Bw)
     T = np.diag(np.sqrt(np.maximum(np.diag(S), 1e-30 * np.max(np.diag(S)))))
     return LimitModel(A=A, B=B, Bw=Bw, rows=rows, input_name=input_name,
                       power_input_w=veh.ku * q / 2, q=q, T=T)
-
-
-def _lyap(A: np.ndarray, Bw: np.ndarray) -> np.ndarray:
-    """Stationary covariance of x' = A x + Bw w (w unit-intensity white), A Hurwitz."""
-    S = sla.solve_continuous_lyapunov(A, -Bw @ Bw.T)
-    return (S + S.T) / 2
 
 
 @dataclass(frozen=True)
@@ -192,7 +187,7 @@ def lqr_point(model: LimitModel, lam: float, mu: float) -> LqrPoint:
     if not np.all(np.isfinite(X)) or np.max(np.linalg.eigvals(Acl).real) >= 0:
         raise LimitError(f"performance limit: the LQR loop at lambda = {lam:.3g}, mu = {mu:.3g} is not "
                          "stable to working precision")
-    Sig = _lyap(Acl, Bw)
+    Sig = gramian(Acl, Bw)
     J = float(np.trace(Bw.T @ X @ Bw))
     K = Ks @ Ti
     Sx = T @ Sig @ T  # covariance in physical units
@@ -253,19 +248,21 @@ def _root_log(f, s0: float, slack=None) -> tuple[float, bool]:
 def saturation_rms(supply_v: float, fraction: float) -> float:
     """RMS voltage (V) at which a zero-mean *Gaussian* voltage exceeds +/- ``supply_v`` (V) the
     ``fraction`` of the time: P(|U| > U_s) = 2 (1 - Phi(U_s / rms)), so
-    rms = U_s / Phi^-1(1 - fraction / 2) (48 V at 5 %: 24.49 V). A linear controller on the Gaussian
-    road has a Gaussian voltage; a nonlinear one need not."""
+    rms = U_s / Phi^-1(1 - fraction / 2) (48 V at 5 %: 24.49 V; :func:`codegen.synthesis.h2.saturation_rms`
+    after the checks of the arguments). A linear controller on the Gaussian road has a Gaussian
+    voltage; a nonlinear one need not."""
     if isinstance(supply_v, bool) or not isinstance(supply_v, (int, float)) or not (
             math.isfinite(supply_v) and supply_v > 0):
         raise ConfigError("supply_v", supply_v, "allowed a positive finite voltage in V")
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction < 1:
         raise ConfigError("fraction", fraction, "allowed a saturation fraction in (0, 1)")
-    return float(supply_v / norm.ppf(1.0 - fraction / 2.0))
+    return float(h2.saturation_rms(supply_v, fraction))
 
 
 def saturation_fraction(supply_v: float, rms_v: float) -> float:
-    """Fraction of time a zero-mean Gaussian voltage of RMS ``rms_v`` (V) exceeds +/- ``supply_v``."""
-    return math.erfc(supply_v / rms_v / math.sqrt(2)) if rms_v > 0 else 0.0
+    """Fraction of time a zero-mean Gaussian voltage of RMS ``rms_v`` (V) exceeds +/- ``supply_v`` (V)
+    (:func:`codegen.synthesis.h2.saturation_fraction`)."""
+    return h2.saturation_fraction(supply_v, rms_v)
 
 
 def _check_optional(name: str, value, positive: bool) -> float | None:
@@ -503,6 +500,6 @@ def comfort_limit_curve(params: Params, min_powers_w, *, voltage_rms_max: float 
 def passive_rms_wk(params: Params) -> float:
     """W_k RMS (m/s^2) of the open-circuit car (I = 0) on the design road, full W_k (Lyapunov)."""
     model = limit_model(params, "current")  # I = 0: the current-input model with zero input
-    S = _lyap(model.A, model.Bw)
+    S = gramian(model.A, model.Bw)
     C = model.rows["wk"][0]
     return math.sqrt(float((C @ S @ C.T)[0, 0]))

@@ -45,6 +45,33 @@ def iso_gd0(iso_class: str) -> float:
     return 16e-6 * 4.0 ** ISO_CLASSES.index(iso_class.upper())
 
 
+def velocity_psd(iso_class: str, speed_kmh: float) -> float:
+    """One-sided PSD (m^2/s^2/Hz) of the road velocity w = dxg/dt of an ISO 8608 class driven at a
+    constant speed: (2 pi n0)^2 Gd(n0) V, V = ``speed_kmh`` / 3.6 (m/s). With waviness 2 it is white
+    (docs/design-notes.md#road-roughness).
+
+    Parameters
+    ----------
+    iso_class : "A" ... "H".
+    speed_kmh : speed, km/h.
+    """
+    return (2 * math.pi * ISO_N0) ** 2 * iso_gd0(iso_class) * (speed_kmh / 3.6)
+
+
+def velocity_intensity(iso_class: str, speed_kmh: float) -> float:
+    """Intensity q (m^2/s) of the white road velocity of :func:`velocity_psd`:
+    E[w(t) w(s)] = q delta(t - s), i.e. half the one-sided PSD, so that an output of a stable,
+    strictly proper linear system G driven by w has the variance q ||G||_2^2 (the H2 designs'
+    road, :mod:`codegen.synthesis.h2`).
+
+    Parameters
+    ----------
+    iso_class : "A" ... "H".
+    speed_kmh : speed, km/h.
+    """
+    return 0.5 * velocity_psd(iso_class, speed_kmh)
+
+
 def iso_psd(n: np.ndarray, iso_class: str) -> np.ndarray:
     """ISO 8608 one-sided displacement PSD Gd(n) (m^3) at spatial frequencies n (cycles/m)."""
     n = np.asarray(n, float)
@@ -168,7 +195,7 @@ def iso8608(iso_class: str = "C", speed_kmh: float = 30.0, duration: float = 60.
     return Road(name=f"iso8608-{iso_class}", duration=duration, speed=V, profile=profile,
                 info={"kind": "iso8608", "class": iso_class, "gd_n0_m3": gd0, "n0": ISO_N0,
                       "speed_kmh": speed_kmh, "seed": int(seed), "dx_m": dx,
-                      "velocity_psd_one_sided": (2 * math.pi * ISO_N0) ** 2 * gd0 * V})
+                      "velocity_psd_one_sided": velocity_psd(iso_class, speed_kmh)})
 
 
 def step(height: float = 0.05, speed_kmh: float = 30.0, rise_length: float = 0.05,

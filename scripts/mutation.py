@@ -101,7 +101,7 @@ MUTANTS: list[Mutant] = [
       "cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd[1:]]",
       "X, Y coupling LMI [[X, I], [I, Y]] > 0 dropped", ["tests/test_synthesis.py"]),
     M("lmi-peak-corner-doubled", "codegen/synthesis/lmi.py",
-      "[R, S, corner * np.eye(nc)]]))", "[R, S, 2 * corner * np.eye(nc)]]))",
+      "sp.C2, sp.D22, corner * np.eye(nc))", "sp.C2, sp.D22, 2 * corner * np.eye(nc))",
       "lumped peak constraint twice as loose (paper mode)",
       ["tests/test_synthesis.py", "tests/test_designs.py", "tests/test_cli_emit.py"]),
     M("hinf-bisection-coarse", "codegen/synthesis/verify.py", "        g = (1 + 2 * rtol) * lb",

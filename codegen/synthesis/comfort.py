@@ -66,6 +66,7 @@ from ..energy import wk_analog
 from ..errors import ConfigError, InfeasibleDesign, VerificationError
 from ..params import Params, override
 from ..plant import plant, quarter_car, voltage_output
+from .h2 import add_rms_outputs, saturation_fraction
 from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
 from .recover import StateSpace, recover
 from .verify import closed_loop, gramian
@@ -80,15 +81,11 @@ INPUT_LEAK = 1.0  # rad/s: a_u of the input filter u' = -a_u u + nu, far below t
 # ---- road and W_k ---------------------------------------------------------------------------
 
 def road_intensity(params: Params) -> float:
-    """q (m^2/s): E[w(t) w(s)] = q delta(t - s) for the configured ISO 8608 road (``params.road``).
-
-    The one-sided PSD of the road velocity is S_w = (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz) and a white
-    noise of intensity q has one-sided PSD 2 q.
-    """
-    from ..road import ISO_N0, iso_gd0
-    r = params.road
-    V = r.speed_kmh / 3.6
-    return 0.5 * (2 * math.pi * ISO_N0) ** 2 * iso_gd0(r.iso_class) * V
+    """q (m^2/s): E[w(t) w(s)] = q delta(t - s) for the configured ISO 8608 road (``params.road``):
+    :func:`codegen.road.velocity_intensity` of its class and speed (half the one-sided PSD
+    (2 pi n0)^2 Gd(n0) V)."""
+    from ..road import velocity_intensity
+    return velocity_intensity(params.road.iso_class, params.road.speed_kmh)
 
 
 def wk_state_space(order: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -358,8 +355,7 @@ class _ComfortProblem(_Problem):
         if solver != "clarabel":
             return super().solve(objective, solver)
         import warnings
-        cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd]
-        prob = cp.Problem(cp.Minimize(objective), cons)
+        prob = self.problem(objective)
         t0 = time.perf_counter()
         tol = self.tolerance
         status, its, used = "", 0, []
@@ -403,18 +399,10 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
                      D22=aug.D22 * su, Cy=Tyi @ aug.Cy @ Tx, scaling=Scaling(Tx=Tx, su=su, Ty=Ty))
     pb = _ComfortProblem(sp, ds.lmi_margin)
     pb.tolerance = cw.solver_tolerance
-    # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI
-    pb.stability()          # P^-1 >= covariance (B1 carries sqrt(q): unit-intensity white input)
-    n = sp.A.shape[0]
-    I = np.eye(n)
-    Wv = {}
-    for name, (Cz, Dz) in aug.channels.items():
-        R = Cz @ Tx @ pb.X + (Dz * su) @ pb.Ch
-        S = Cz @ Tx + (Dz * su) @ pb.Dh @ sp.Cy
-        nz = Cz.shape[0]
-        W = cp.Variable((nz, nz), symmetric=True, name=f"W_{name}")
-        pb.add_psd(f"h2[{name}]", cp.bmat([[pb.X, I, R.T], [I, pb.Y, S.T], [R, S, W]]))
-        Wv[name] = W
+    # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI.
+    # P^-1 >= covariance (tau = 1; B1 carries sqrt(q): unit-intensity white input), E[z z'] <= W_k
+    Wv = add_rms_outputs(pb, {name: (Cz @ Tx, Dz * su, 1.0, None) for name, (Cz, Dz) in aug.channels.items()},
+                         name="h2")
     veh = params.vehicle
     q = road_intensity(params)
     cons_extra = []
@@ -553,8 +541,7 @@ def _statistics(params: Params, A: np.ndarray, B: np.ndarray, rows: dict, wk_ord
     q = road_intensity(params)
     rms_v = math.sqrt(max(cov(rows["U"], rows["U"]), 0.0)) if rows.get("U") is not None else float("inf")
     wk = math.sqrt(max(float((np.hstack([np.zeros(nc), C_w[0]]) @ Sig @ np.hstack([np.zeros(nc), C_w[0]]))), 0.0))
-    sat = math.erfc(m.supply_voltage / rms_v / math.sqrt(2)) if math.isfinite(rms_v) and rms_v > 0 else (
-        1.0 if rms_v else 0.0)
+    sat = saturation_fraction(m.supply_voltage, rms_v)  # 1 for an infinite RMS voltage
     return ComfortVerification(
         rms_body_acc_wk=wk, rms_body_acc=math.sqrt(cov(rows["acc"], rows["acc"])),
         rms_stroke=math.sqrt(cov(rows["stroke"], rows["stroke"])), rms_force=math.sqrt(Euu), rms_voltage=rms_v,
@@ -656,7 +643,7 @@ def design_model_statistics(params: Params, aug: Augmented, k: StateSpace) -> Co
     return ComfortVerification(
         rms_body_acc_wk=math.sqrt(var["comfort"]), rms_body_acc=nan, rms_stroke=nan, rms_force=nan,
         rms_voltage=rms_v, avg_power_regen_w=p, avg_power_identity_w=p,
-        voltage_saturation_predicted=math.erfc(us / rms_v / math.sqrt(2)) if rms_v > 0 else 0.0, stable=True)
+        voltage_saturation_predicted=saturation_fraction(us, rms_v), stable=True)
 
 
 def _min_damping(poles: np.ndarray) -> float:

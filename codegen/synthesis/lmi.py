@@ -68,6 +68,9 @@ def scaling_for(params: Params) -> Scaling:
 
 
 def scale_plant(p: Plant, s: Scaling) -> ScaledPlant:
+    """``p`` in the scaled coordinates of ``s`` (xs = Tx^-1 x, us = u / su, ys = Ty^-1 y; w and z
+    unscaled). ``p``: a :class:`~codegen.plant.Plant` or any plant with its fields A, B1, B2, C1,
+    D11, D12, C2, D22, Cy (e.g. :class:`codegen.synthesis.supply.AugmentedPlant`)."""
     Ti = np.linalg.inv(s.Tx)
     return ScaledPlant(
         A=Ti @ p.A @ s.Tx, B1=Ti @ p.B1, B2=Ti @ p.B2 * s.su, C1=p.C1 @ s.Tx, D11=p.D11,
@@ -148,29 +151,61 @@ class _Problem:
         ])
         self.add_psd("bounded-real", -M)
 
-    def stability(self) -> None:
-        """Lyapunov stability with unit disturbance gain (eq. 9a): P^-1 >= controllability Gramian."""
+    def stability(self, tau: float = 1.0, name: str = "energy") -> None:
+        """Closed-loop covariance bound W <= tau P^-1 (eq. 9a for tau = 1).
+
+        W is the controllability Gramian of the closed loop from the disturbance w (A_cl W + W A_cl'
+        + B_cl B_cl' = 0): the energy-to-peak Gramian of a unit-energy input, or the stationary
+        covariance of the state for unit-intensity white w. The LMI [[He(M_A), b / sqrt(tau)],
+        [b' / sqrt(tau), -I]] < 0 with b = [B1; Y B1] is the congruence by diag(P^-1, sqrt(tau))
+        of A_cl P^-1 + P^-1 A_cl' + B_cl B_cl' / tau < 0, written with unit corner (better
+        conditioned than a corner -tau); it implies stability. ``tau`` (> 0, -) is fixed: the product
+        with P^-1 is not jointly convex.
+        """
         sp = self.sp
-        MA, MP = self._MA_MP()
-        b = cp.vstack([sp.B1, self.Y @ sp.B1])
+        MA, _ = self._MA_MP()
+        b = cp.vstack([sp.B1, self.Y @ sp.B1]) / math.sqrt(tau)
         M = cp.bmat([[MA + MA.T, b], [b.T, -np.eye(sp.B1.shape[1])]])
-        self.add_psd("energy", -M)
+        self.add_psd(name, -M)
+
+    def output_bound(self, name: str, C: np.ndarray, E: np.ndarray, corner, gain: float | None = None) -> None:
+        """Generalized-H2 output LMI [[X, I, R'], [I, Y, S'], [R, S, T]] > 0 for the closed-loop
+        output z = C x + E u of the problem's plant, u the controller's output (Scherer-Gahinet-
+        Chilali: R = g (C X + E Ch), S = g (C + E Dh Cy), g = ``gain`` or 1).
+
+        It states g^2 c_cl P^-1 c_cl' < T (c_cl the closed-loop row of z); with :meth:`stability`
+        (W <= P^-1) it bounds g^2 c_cl W c_cl' < T: the squared energy-to-peak gain of z (the peak
+        LMIs) or its stationary covariance on unit-intensity white w (the RMS/H2 outputs of
+        :mod:`codegen.synthesis.h2`). z must not depend on w directly (no D term from w).
+
+        Parameters
+        ----------
+        name : label of the LMI (residual reports).
+        C : (nz, n) output map of the (scaled) plant state.
+        E : (nz, nu) output map of the (scaled) plant input.
+        corner : T, (nz, nz) constant or cvxpy expression (a variable for an H2 bound).
+        gain : optional scalar g multiplying R and S (a normalisation kept out of C and E).
+        """
+        sp, n = self.sp, self.n
+        R = C @ self.X + E @ self.Ch
+        S = C + E @ self.Dh @ sp.Cy
+        if gain is not None:
+            R, S = gain * R, gain * S
+        I = np.eye(n)
+        self.add_psd(name, cp.bmat([[self.X, I, R.T], [I, self.Y, S.T], [R, S, corner]]))
 
     def peak(self, form: str, corner: cp.Expression | float, channels=None) -> None:
-        sp, n = self.sp, self.n
-        R = sp.C2 @ self.X + sp.D22 @ self.Ch
-        S = sp.C2 + sp.D22 @ self.Dh @ sp.Cy
-        I = np.eye(n)
+        """Peak LMIs of the constraint outputs z4 = C2 x + D22 u (:meth:`output_bound`): lumped
+        (corner T = ``corner`` x I) or per channel (T = ``corner`` or ``corner[i]``)."""
+        sp = self.sp
         if form == "lumped":
-            nc = R.shape[0]
-            self.add_psd("peak", cp.bmat([[self.X, I, R.T], [I, self.Y, S.T],
-                                          [R, S, corner * np.eye(nc)]]))
+            nc = sp.C2.shape[0]
+            self.output_bound("peak", sp.C2, sp.D22, corner * np.eye(nc))
             return
-        for i in range(R.shape[0]) if channels is None else channels:
-            ri, si = R[i:i + 1, :], S[i:i + 1, :]
+        for i in range(sp.C2.shape[0]) if channels is None else channels:
             c = corner[i] if isinstance(corner, (list, tuple)) else corner
-            self.add_psd(f"peak[{i}]", cp.bmat([[self.X, I, ri.T], [I, self.Y, si.T],
-                                                [ri, si, cp.reshape(c, (1, 1), order="F")]]))
+            self.output_bound(f"peak[{i}]", sp.C2[i:i + 1, :], sp.D22[i:i + 1, :],
+                              cp.reshape(c, (1, 1), order="F"))
 
     def region(self, reg: PoleRegion) -> None:
         """D-region LMIs (radius in rad/s, decay rate in 1/s, sector half-angle in degrees from
@@ -193,9 +228,13 @@ class _Problem:
                                    cp.vec(self.Dh, order="F")]), 2)
                 + cp.trace(self.X) + cp.trace(self.Y))
 
-    def solve(self, objective: cp.Expression, solver: str) -> tuple[str, float]:
+    def problem(self, objective: cp.Expression) -> cp.Problem:
+        """min ``objective`` subject to every collected LMI >= margin I, in the order added."""
         cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd]
-        prob = cp.Problem(cp.Minimize(objective), cons)
+        return cp.Problem(cp.Minimize(objective), cons)
+
+    def solve(self, objective: cp.Expression, solver: str) -> tuple[str, float]:
+        prob = self.problem(objective)
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():

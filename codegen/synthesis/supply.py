@@ -19,8 +19,9 @@ velocity is finite.
 Form: RMS (H2) on the design road, the primary form because the acceptance is about the fraction
 of time in saturation on random roads. The road velocity of an ISO 8608 class at speed V is white
 with the one-sided PSD S1 = (2 pi n0)^2 Gd(n0) V (docs/design-notes.md#road-roughness), i.e. the
-intensity q = S1 / 2 (m^2/s): E[w(t) w(s)] = q delta(t - s). Then var(U) = q c W c' with W the
-closed-loop controllability Gramian. The LMIs (common Lyapunov matrix with the other objectives,
+intensity q = S1 / 2 (m^2/s, :func:`codegen.road.velocity_intensity`): E[w(t) w(s)] = q delta(t - s).
+Then var(U) = q c W c' with W the closed-loop controllability Gramian. The LMIs
+(:func:`codegen.synthesis.h2.add_rms_outputs`: common Lyapunov matrix with the other objectives,
 tau > 0 a fixed scaling searched over :data:`TAU_GRID`)
 
     [[He(MA), b], [b', -tau]] < 0  (W <= tau P^-1),    [[X, I, R'], [I, Y, S'], [R, S, 1 / tau]] > 0
@@ -29,7 +30,8 @@ with R, S the voltage row scaled by sqrt(q) / sigma_max, give var(U) < sigma_max
 conservative because P is shared. A second row bounds the RMS force by umax / k_u
 (``force_saturation``): without it the voltage-optimal controller needs currents far beyond the
 i_ref clamp, which then breaks the linear loop. sigma_max = (1 - voltage_margin) U_supply / k with k the
-two-sided Gaussian quantile of the target saturation fraction f, P(|N(0, 1)| > k) = f. What is
+two-sided Gaussian quantile of the target saturation fraction f, P(|N(0, 1)| > k) = f
+(:func:`codegen.synthesis.h2.gaussian_quantile`). What is
 exact: the closed-loop covariance (Lyapunov equation, recomputed from the recovered controller by
 :func:`voltage_statistics`); what is assumed: an ideal current loop (U as above) and a Gaussian U
 (the loop is linear and the road Gaussian, so U *is* Gaussian while nothing saturates; saturation
@@ -41,42 +43,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
-from scipy.special import erfc, erfcinv
 
 from ..params import Params
 from ..plant import Plant, voltage_output
-from ..road import ISO_N0, iso_gd0
-from .lmi import ScaledPlant, Scaling, _Problem
+from ..road import velocity_intensity as road_intensity
+from .h2 import add_rms_outputs, gaussian_quantile, saturation_fraction
+from .lmi import ScaledPlant, Scaling, _Problem, scale_plant
 from .recover import StateSpace
 
 INTEGRATOR_RATE = 10.0
 """rad/s: the scale of du/dt in the LMI (du/dt in units of umax x 10 1/s) that keeps the
 augmented input column O(1); it changes no norm (only an input scaling)."""
-
-
-def road_intensity(iso_class: str, speed_kmh: float) -> float:
-    """Intensity q (m^2/s) of the white road velocity of an ISO 8608 class at a speed (km/h).
-
-    One-sided PSD S1 = (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz); q = S1 / 2, so that the variance of an
-    output of a stable strictly proper system G driven by it is q ||G||_2^2.
-    """
-    v = speed_kmh / 3.6
-    return 0.5 * (2 * math.pi * ISO_N0) ** 2 * iso_gd0(iso_class) * v
-
-
-def gaussian_quantile(fraction: float) -> float:
-    """k with P(|N(0, 1)| > k) = fraction (two-sided), 0 < fraction < 1."""
-    return float(math.sqrt(2.0) * erfcinv(fraction))
-
-
-def saturation_fraction(limit: float, sigma: float) -> float:
-    """P(|U| > limit) for a zero-mean Gaussian U of standard deviation sigma."""
-    if sigma <= 0:
-        return 0.0
-    return float(erfc(limit / (sigma * math.sqrt(2.0))))
 
 
 @dataclass(frozen=True)
@@ -151,51 +130,32 @@ def scaled_augmented(ap: AugmentedPlant, base: Scaling) -> tuple[ScaledPlant, np
     su_v = base.su * INTEGRATOR_RATE
     Tx = sla.block_diag(base.Tx, [[base.su]])
     Ty = sla.block_diag(base.Ty, [[base.su]])
-    Ti = np.linalg.inv(Tx)
-    sc = Scaling(Tx=Tx, su=su_v, Ty=Ty)
-    sp = ScaledPlant(A=Ti @ ap.A @ Tx, B1=Ti @ ap.B1, B2=Ti @ ap.B2 * su_v, C1=ap.C1 @ Tx, D11=ap.D11,
-                     D12=ap.D12 * su_v, C2=ap.C2 @ Tx, D22=ap.D22 * su_v,
-                     Cy=np.linalg.inv(Ty) @ ap.Cy @ Tx, scaling=sc)
+    sp = scale_plant(ap, Scaling(Tx=Tx, su=su_v, Ty=Ty))
     return sp, ap.Cv @ Tx, ap.Ev * su_v
-
-
-def add_rms_outputs(pb: _Problem, rows, tau: float = 1.0, name: str = "rms") -> None:
-    """Add var(g_i (C_i x + E_i u_pb)) < 1 for unit-intensity white road velocity, per row.
-
-    ``rows``: a list of (C_i (1, n), E_i (1, 1), g_i) in ``pb``'s (scaled) coordinates, g_i the
-    normalising gain (1 / allowed RMS per sqrt(m^2/s) of road intensity). LMIs on the shared X, Y:
-
-    - Gramian: [[He(M_A), b], [b', -tau]] < 0, i.e. A P^-1 + P^-1 A' + B B' / tau < 0, so the
-      closed-loop Gramian W <= tau P^-1;
-    - per row: [[X, I, R'], [I, Y, S'], [R, S, 1 / tau]] > 0, i.e. c P^-1 c' < 1 / tau;
-
-    together c W c' < 1. ``tau`` > 0 is fixed (the product is not jointly convex); it only moves the
-    shared Lyapunov matrix, not the bound, and :func:`solve_supply_design` searches it.
-    Reusable by any problem built on :class:`_Problem` (e.g. a comfort design on the augmented plant).
-    """
-    sp, n = pb.sp, pb.n
-    MA, _ = pb._MA_MP()
-    b = cp.vstack([sp.B1, pb.Y @ sp.B1])
-    nw = sp.B1.shape[1]
-    r = math.sqrt(tau)  # both LMIs written with unit corners (congruence by sqrt(tau)): better conditioned
-    pb.add_psd(f"{name}-gramian", -cp.bmat([[MA + MA.T, b / r], [b.T / r, -np.eye(nw)]]))
-    I = np.eye(n)
-    for i, (C, E, g) in enumerate(rows):
-        R = (g * r) * (C @ pb.X + E @ pb.Ch)
-        S = (g * r) * (C + E @ pb.Dh @ sp.Cy)
-        pb.add_psd(f"{name}[{i}]", cp.bmat([[pb.X, I, R.T], [I, pb.Y, S.T], [R, S, np.eye(1)]]))
 
 
 def add_voltage_rms(pb: _Problem, Cv: np.ndarray, Ev: np.ndarray, gain: float, tau: float = 1.0,
                     force_gain: float | None = None) -> None:
-    """:func:`add_rms_outputs` for the voltage row U = Cv xa + Ev du/dt (gain = sqrt(q) / sigma_max)
-    and, with ``force_gain``, the force u (the last augmented state) on the same road."""
-    rows = [(Cv, Ev, gain)]
+    """RMS voltage < sigma_max (and RMS force < force_sigma_max) on the design road:
+    :func:`codegen.synthesis.h2.add_rms_outputs` with unit bounds.
+
+    Parameters
+    ----------
+    pb : a problem on the scaled augmented plant (:func:`scaled_augmented`).
+    Cv : (1, n + 1) voltage row of the scaled augmented state (V per scaled unit).
+    Ev : (1, 1) voltage per scaled du/dt (V).
+    gain : sqrt(q) / sigma_max ((m^2/s)^(1/2) / V, q the road intensity, sigma_max in V): the
+        voltage row normalised to the bound 1.
+    tau : the fixed Gramian scaling (:data:`TAU_GRID`).
+    force_gain : sqrt(q) Tx_u / force_sigma_max for the force u (the last augmented state, scaled
+        by Tx_u = umax), or None for no force row.
+    """
+    rows = {0: (Cv, Ev, gain, 1.0)}
     if force_gain is not None:
         cu = np.zeros((1, pb.n))
         cu[0, -1] = 1.0
-        rows.append((cu, np.zeros((1, 1)), force_gain))
-    add_rms_outputs(pb, rows, tau, "voltage")
+        rows[1] = (cu, np.zeros((1, 1)), force_gain, 1.0)
+    add_rms_outputs(pb, rows, tau=tau, name="voltage")
 
 
 def realize_with_integrator(ka: StateSpace) -> StateSpace:
@@ -284,7 +244,7 @@ def voltage_statistics(params: Params, p: Plant, k: StateSpace, iso_class: str |
 # ---- the design ---------------------------------------------------------------------------------
 
 TAU_GRID = (1.0, 10.0, 100.0, 300.0, 1000.0, 1500.0, 2000.0, 3000.0, 5000.0)
-"""Values of the Gramian scaling tau tried (:func:`add_rms_outputs`): the design keeps the one of
+"""Values of the Gramian scaling tau tried (:func:`codegen.synthesis.h2.add_rms_outputs`): the design keeps the one of
 least gamma among the feasible ones (9 LMI solves). tau = 1 is the natural value in rigorous mode
 (its bounded-real LMI implies P^-1 >= W); paper mode needs tau ~ gamma^2 (its w-block LMI gives only
 P^-1 >= W / gamma^2). Clarabel fails on some points; the grid is what worked for S1-S3."""
@@ -302,6 +262,22 @@ class SupplySolution:
     tried: tuple
 
 
+def _supply_problem(params: Params, p: Plant):
+    """(scaled augmented plant, ``lmis``): ``lmis(tau)`` is the ``extra`` callable of
+    :func:`codegen.synthesis.lmi.solve_design` / ``solve_envelope`` adding the RMS voltage and force
+    LMIs of ``design.supply`` (:func:`add_voltage_rms`) at the Gramian scaling tau."""
+    from .lmi import scaling_for
+
+    tg = target(params)
+    sp, Cv, Ev = scaled_augmented(augment(p, params), scaling_for(params))
+    gain = math.sqrt(tg.q) / tg.sigma_max
+    force_gain = math.sqrt(tg.q) * sp.scaling.Tx[-1, -1] / tg.force_sigma_max
+
+    def lmis(tau: float):
+        return lambda pb: add_voltage_rms(pb, Cv, Ev, gain, tau, force_gain)
+    return sp, lmis
+
+
 def solve_supply_design(params: Params, p: Plant, *, mode: str, rho: float):
     """Solve the mode's LMIs on the integrator-augmented plant with the RMS voltage and force
     constraints of ``design.supply``; search tau over :data:`TAU_GRID`.
@@ -309,20 +285,16 @@ def solve_supply_design(params: Params, p: Plant, *, mode: str, rho: float):
     Returns (SupplySolution or None, last status). The LMIs of the mode are the same functions as
     the plain design's (:func:`codegen.synthesis.lmi.solve_design`) on the augmented data.
     """
-    from .lmi import scaling_for, solve_design
+    from .lmi import solve_design
     from .recover import recover
 
     ds = params.design
-    tg = target(params)
-    ap = augment(p, params)
-    sp, Cv, Ev = scaled_augmented(ap, scaling_for(params))
-    gain = math.sqrt(tg.q) / tg.sigma_max
-    force_gain = math.sqrt(tg.q) * sp.scaling.Tx[-1, -1] / tg.force_sigma_max
+    sp, supply_lmis = _supply_problem(params, p)
     best, status, tried = None, "not solved", []
     for tau in TAU_GRID:
         sol, st = solve_design(sp, mode=mode, rho=rho, peak_form=ds.peak_form, region=ds.pole_region,
                                solver=ds.solver, margin=ds.lmi_margin, tie_break=ds.tie_break,
-                               extra=lambda pb, tau=tau: add_voltage_rms(pb, Cv, Ev, gain, tau, force_gain))
+                               extra=supply_lmis(tau))
         tried.append((tau, st, None if sol is None else float(sol.gamma)))
         status = st
         if sol is not None and (best is None or sol.gamma < best[0].gamma):
@@ -342,19 +314,14 @@ def supply_envelope(params: Params, p: Plant):
 
     Returns (t*, tau) or (None, last status).
     """
-    from .lmi import scaling_for, solve_envelope
+    from .lmi import solve_envelope
 
     ds = params.design
-    tg = target(params)
-    ap = augment(p, params)
-    sp, Cv, Ev = scaled_augmented(ap, scaling_for(params))
-    gain = math.sqrt(tg.q) / tg.sigma_max
-    force_gain = math.sqrt(tg.q) * sp.scaling.Tx[-1, -1] / tg.force_sigma_max
+    sp, supply_lmis = _supply_problem(params, p)
     best, status = None, "not solved"
     for tau in TAU_GRID:
         sol, status = solve_envelope(sp, peak_form=ds.peak_form, region=ds.pole_region, solver=ds.solver,
-                                     margin=ds.lmi_margin, tie_break=ds.tie_break,
-                                     extra=lambda pb, tau=tau: add_voltage_rms(pb, Cv, Ev, gain, tau, force_gain))
+                                     margin=ds.lmi_margin, tie_break=ds.tie_break, extra=supply_lmis(tau))
         if sol is not None and (best is None or sol.t < best[0]):
             best = (float(sol.t), tau)
     return best if best is not None else (None, status)
