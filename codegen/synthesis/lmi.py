@@ -11,8 +11,12 @@ Forms (see docs/design-notes.md#energy-to-peak-guarantee and docs/design-notes.m
 - ``bounded-real``: [[He(AX + B2 Ch), *, *, *], [Ah + (A + B2 Dh Cy)', He(YA + Bh Cy), *, *],
   [B1', (Y B1)', -w I, *], [C1 X + D12 Ch, C1 + D12 Dh Cy, D11, -z I]] < 0 with
   (w, z) = (1, gamma^2) ("z-block", as printed in eq. 8) or (gamma^2, 1) ("w-block").
-- ``peak``: [[X, I, R'], [I, Y, S'], [R, S, T]] > 0 with R = C2 X + D22 Ch, S = C2 + D22 Dh Cy:
-  per channel (T = t_i scalar) or lumped (T = t I).
+- ``energy`` (covariance): [[He(M_A), b / sqrt(tau)], [b' / sqrt(tau), -I]] < 0, b = [B1; Y B1]:
+  the closed-loop Gramian W <= tau P^-1 (eq. 9a for tau = 1).
+- output (``peak``, RMS/H2): [[X, I, R'], [I, Y, S'], [R, S, T]] > 0 with R = C X + E Ch,
+  S = C + E Dh Cy for an output z = C x + E u: c_cl P^-1 c_cl' < T (:meth:`_Problem.output_bound`).
+  Peak: (C, E) = (C2, D22), per channel (T = t_i scalar) or lumped (T = t I); RMS outputs on the
+  white road: :mod:`codegen.synthesis.h2`.
 - ``D-region``: disk, decay and sector LMIs on (M_P, M_A) = ([[X, I], [I, Y]],
   [[AX + B2 Ch, A + B2 Dh Cy], [Ah, YA + Bh Cy]]).
 """
