@@ -211,6 +211,27 @@ class _Problem:
             self.output_bound(f"peak[{i}]", sp.C2[i:i + 1, :], sp.D22[i:i + 1, :],
                               cp.reshape(c, (1, 1), order="F"))
 
+    def performance(self, mode: str, g2: cp.Expression, *, rho: float, peak_form: str) -> None:
+        """The bounded-real and peak LMIs of a gamma mode, gamma^2 = ``g2`` (docs/design-notes.md#gamma-placement).
+
+        ``paper``: w-block gamma^2, lumped peak corner 1; ``printed``: z-block gamma^2, lumped corner 1
+        (eq. 8, 11a as printed); ``rigorous``: z-block gamma^2, peak corners 1 / ``rho`` (m^2/s) in
+        ``peak_form`` (docs/design-notes.md#energy-to-peak-guarantee); ``hinf``: bounded-real only.
+        """
+        if mode == "paper":
+            self.bounded_real(g2, 1.0)
+            self.peak("lumped", 1.0)
+        elif mode == "printed":
+            self.bounded_real(1.0, g2)
+            self.peak("lumped", 1.0)
+        elif mode == "rigorous":
+            self.bounded_real(1.0, g2)
+            self.peak(peak_form, 1.0 / rho)
+        elif mode == "hinf":
+            self.bounded_real(1.0, g2)
+        else:
+            raise ConfigError("--mode", mode, "allowed one of paper, rigorous, hinf, printed")
+
     def region(self, reg: PoleRegion) -> None:
         """D-region LMIs (radius in rad/s, decay rate in 1/s, sector half-angle in degrees from
         max_angle_deg or min_damping_ratio)."""
@@ -285,19 +306,7 @@ def solve_design(sp: ScaledPlant, *, mode: str, rho: float, peak_form: str, regi
     pb = _Problem(sp, margin)
     g2 = cp.Variable(name="gamma2", nonneg=True)
     pb.coupling()
-    if mode == "paper":
-        pb.bounded_real(g2, 1.0)
-        pb.peak("lumped", 1.0)
-    elif mode == "printed":
-        pb.bounded_real(1.0, g2)
-        pb.peak("lumped", 1.0)
-    elif mode == "rigorous":
-        pb.bounded_real(1.0, g2)
-        pb.peak(peak_form, 1.0 / rho)
-    elif mode == "hinf":
-        pb.bounded_real(1.0, g2)
-    else:
-        raise ConfigError("--mode", mode, "allowed one of paper, rigorous, hinf, printed")
+    pb.performance(mode, g2, rho=rho, peak_form=peak_form)
     pb.region(region)
     if extra is not None:
         extra(pb)

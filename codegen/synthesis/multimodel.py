@@ -56,23 +56,16 @@ def solve_multimodel(params: Params, scheme: str, *, mode: str, rho: float) -> t
     s = scaling_for(params)          # one scaling for all vertices: the variables mean the same
     sp0 = scale_plant(plant(params, scheme), s)
     sps = [sp0] + [scale_plant(p, s) for p in vertex_plants(params, scheme)]
+    if mode not in ("paper", "rigorous", "hinf"):
+        from ..errors import ConfigError
+        raise ConfigError("--mode", mode, "allowed with --robust: paper, rigorous, hinf")
     pb = _Problem(sp0, ds.lmi_margin)
     g2 = cp.Variable(name="gamma2", nonneg=True)
     pb.coupling()
     for sp in sps:
         q = _Problem(sp, ds.lmi_margin)
         q.X, q.Y, q.Ah, q.Bh, q.Ch, q.Dh = pb.X, pb.Y, pb.Ah, pb.Bh, pb.Ch, pb.Dh
-        if mode == "paper":
-            q.bounded_real(g2, 1.0)
-            q.peak("lumped", 1.0)
-        elif mode == "rigorous":
-            q.bounded_real(1.0, g2)
-            q.peak(ds.peak_form, 1.0 / rho)
-        elif mode == "hinf":
-            q.bounded_real(1.0, g2)
-        else:
-            from ..errors import ConfigError
-            raise ConfigError("--mode", mode, "allowed with --robust: paper, rigorous, hinf")
+        q.performance(mode, g2, rho=rho, peak_form=ds.peak_form)
         q.region(ds.pole_region)
         pb.psd.extend(q.psd)
     status, dt = pb.solve(g2 + ds.tie_break * pb.regularizer(), ds.solver)
