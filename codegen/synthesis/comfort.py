@@ -70,6 +70,7 @@ from .h2 import add_rms_outputs, saturation_fraction
 from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
 from .recover import StateSpace, recover
 from .verify import closed_loop, gramian
+from .verify import min_damping_ratio as _min_damping  # the closed-loop damping check of every mode
 
 WK_ORDERS = (2, 4, 6, 8)
 # 2-state design approximation of W_k, k (s + z) / (s^2 + 2 zeta wn s + wn^2): least-squares fit of
@@ -644,11 +645,6 @@ def design_model_statistics(params: Params, aug: Augmented, k: StateSpace) -> Co
         rms_body_acc_wk=math.sqrt(var["comfort"]), rms_body_acc=nan, rms_stroke=nan, rms_force=nan,
         rms_voltage=rms_v, avg_power_regen_w=p, avg_power_identity_w=p,
         voltage_saturation_predicted=saturation_fraction(us, rms_v), stable=True)
-
-
-def _min_damping(poles: np.ndarray) -> float:
-    mag = np.abs(poles)
-    return float(np.min(-poles.real / np.where(mag > 0, mag, 1.0))) if poles.size else 1.0
 
 
 class LoopModelVoltageError(VerificationError):

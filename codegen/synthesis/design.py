@@ -18,7 +18,7 @@ from ..params import Params
 from ..plant import SCHEMES, Plant, plant
 from .lmi import LmiSolution, ScaledPlant, scale_plant, scaling_for, solve_design, solve_envelope
 from .recover import StateSpace, recover
-from .verify import Verification, verify
+from .verify import Verification, min_damping_ratio, verify
 
 MODES = ("paper", "rigorous", "hinf", "printed", "comfort")
 
@@ -125,13 +125,6 @@ def _supply_json(d: "Design") -> dict:
     elif d.verification.stable:
         out.update(voltage_statistics(d.params, d.plant, d.controller).as_dict())
     return out
-
-
-def min_damping_ratio(poles: np.ndarray) -> float:
-    """Smallest damping ratio -Re(s)/|s| over continuous-time poles (1 for a real stable pole;
-    negative when a pole is unstable)."""
-    poles = np.asarray(poles, complex)
-    return float(np.min(-poles.real / np.abs(poles))) if poles.size else 1.0
 
 
 def _solver_info(sol: LmiSolution) -> dict:

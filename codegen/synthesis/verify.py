@@ -101,6 +101,15 @@ def gramian(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return (W + W.T) / 2
 
 
+def min_damping_ratio(poles: np.ndarray) -> float:
+    """Smallest damping ratio -Re(s) / |s| (-) over continuous-time poles (shape (n,), rad/s): 1 for
+    a real stable pole, 0 for a pole at the origin or on the imaginary axis, negative when a pole is
+    unstable; 1 for no poles."""
+    poles = np.asarray(poles, complex)
+    mag = np.abs(poles)
+    return float(np.min(-poles.real / np.where(mag > 0, mag, 1.0))) if poles.size else 1.0
+
+
 def gh2_norms(cl: ClosedLoop) -> np.ndarray:
     """Energy-to-peak gain of each z4 channel: sqrt(c_i W c_i'); shape (3,).
 
