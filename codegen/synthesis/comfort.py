@@ -53,7 +53,9 @@ current-loop model the figures reported as predictions are those of the *exact* 
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
 import time
 from dataclasses import dataclass, replace
 
@@ -351,12 +353,15 @@ class _ComfortProblem(_Problem):
     tolerance: float = 3e-9
     iterations: int | None = None
     attempts: tuple = ()
+    _compiled: tuple | None = None  # (objective, cvxpy Problem) of the last solve
 
     def solve(self, objective, solver: str) -> tuple[str, float]:
         if solver != "clarabel":
             return super().solve(objective, solver)
         import warnings
-        prob = self.problem(objective)
+        if self._compiled is None or self._compiled[0] is not objective:
+            self._compiled = (objective, self.problem(objective))  # re-solved: cvxpy keeps its canonicalization
+        prob = self._compiled[1]
         t0 = time.perf_counter()
         tol = self.tolerance
         status, its, used = "", 0, []
@@ -387,11 +392,56 @@ class ComfortLmi:
     Tx: np.ndarray
 
 
-def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, region=None,
-                  voltage_scale: float = 1.0) -> ComfortLmi:
-    """Minimise the weighted H2 objective subject to the optional constraints (module docstring);
-    ``region``: the pole region imposed by LMIs (default ``design.pole_region``); ``voltage_scale``:
-    the LMIs' RMS-voltage budget is ``voltage_scale`` x ``design.comfort.voltage_rms_max``."""
+@dataclass
+class _Compiled:
+    """One comfort LMI problem, built once and solved for any demand (:func:`solve_comfort`): the
+    problem, its objective, the channels' bounds and the demand as cvxpy Parameters."""
+
+    pb: _ComfortProblem
+    objective: cp.Expression
+    h2: cp.Expression        # the weighted H2 objective without the tie-break term
+    Wv: dict
+    sp: ScaledPlant
+    Tx: np.ndarray
+    demand: dict            # name -> cp.Parameter (an empty dict: the demand built in as constants)
+
+
+# Comfort problems built in this thread, by :func:`_problem_key`: a front redesigns the same problem
+# for another power demand (or energy weight, or voltage budget), and cvxpy then reuses its
+# canonicalization (the demand enters as Parameters; the solver data are those of a fresh build,
+# value for value). Per thread: a problem is not solved by two threads at once.
+_COMPILED = threading.local()
+COMPILED_KEEP = 4  # problems kept per thread (least recently used dropped); 0: a fresh build every time
+
+
+def _problem_key(params: Params, scheme: str, aug: Augmented, rho: float, region) -> tuple:
+    """What shapes the comfort LMIs apart from the demand: every parameter but the values of
+    ``energy_weight``, ``min_power_w`` and ``voltage_rms_max`` (their presence counts), the
+    scheme, rho, the region and the design model's data."""
+    cw = params.design.comfort
+    shape = override(params, "design.comfort", energy_weight=float(cw.energy_weight > 0),
+                     min_power_w=None if cw.min_power_w is None else 0.0,
+                     voltage_rms_max=None if cw.voltage_rms_max is None else 1.0)
+    data = hashlib.sha256()
+    for M in (aug.A, aug.B1, aug.B2, aug.Cy, aug.C2, aug.D22, aug.Chinf, aug.Dhinf,
+              *(m for ch in aug.channels.values() for m in ch)):
+        data.update(np.ascontiguousarray(M, float).tobytes())
+    return (shape, scheme, rho, region, tuple(aug.channels), aug.current_loop, data.hexdigest())
+
+
+def _demand(params: Params, voltage_scale: float) -> dict:
+    """The values that change between the designs of a front: ``energy_weight`` (m^2/s^4/W),
+    ``min_power`` (W; 0 when unset) and ``voltage_bound`` ((RMS voltage budget / supply)^2, -;
+    0 when unset)."""
+    cw = params.design.comfort
+    return {"energy_weight": cw.energy_weight, "min_power": 0.0 if cw.min_power_w is None else cw.min_power_w,
+            "voltage_bound": 0.0 if cw.voltage_rms_max is None else
+            (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2}
+
+
+def _build_comfort(params: Params, aug: Augmented, rho: float, region, demand: dict | None = None) -> _Compiled:
+    """The comfort LMIs (module docstring) on ``aug``; the demand (:func:`_demand`) as cvxpy
+    Parameters, or with ``demand`` given built in as those constants."""
     ds, cw = params.design, params.design.comfort
     Tx, su, Ty = _scaling(params, aug.n_wk, aug.current_loop)
     Ti, Tyi = np.linalg.inv(Tx), np.linalg.inv(Ty)
@@ -399,13 +449,16 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
                      D11=np.zeros((aug.Chinf.shape[0], 1)), D12=aug.Dhinf * su, C2=aug.C2 @ Tx,
                      D22=aug.D22 * su, Cy=Tyi @ aug.Cy @ Tx, scaling=Scaling(Tx=Tx, su=su, Ty=Ty))
     pb = _ComfortProblem(sp, ds.lmi_margin)
-    pb.tolerance = cw.solver_tolerance
     # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI.
     # P^-1 >= covariance (tau = 1; B1 carries sqrt(q): unit-intensity white input), E[z z'] <= W_k
     Wv = add_rms_outputs(pb, {name: (Cz @ Tx, Dz * su, 1.0, None) for name, (Cz, Dz) in aug.channels.items()},
                          name="h2")
     veh = params.vehicle
     q = road_intensity(params)
+    par = {} if demand is not None else {k: cp.Parameter(nonneg=k != "min_power", name=k)
+                                         for k in ("energy_weight", "min_power", "voltage_bound")}
+    energy_weight, min_power, voltage_bound = (par[k] if demand is None else demand[k]
+                                               for k in ("energy_weight", "min_power", "voltage_bound"))
     cons_extra = []
     obj = cp.trace(Wv["comfort"])
     for name in ("stroke", "force"):
@@ -413,21 +466,48 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
             obj = obj + cp.trace(Wv[name])
     if "loss" in Wv:
         if cw.energy_weight > 0:
-            obj = obj + cw.energy_weight * cp.trace(Wv["loss"])
+            obj = obj + energy_weight * cp.trace(Wv["loss"])
         if cw.min_power_w is not None:
-            cons_extra.append(("min_power", veh.ku * q / 2 - cw.min_power_w - cp.trace(Wv["loss"])))
+            cons_extra.append(("min_power", veh.ku * q / 2 - min_power - cp.trace(Wv["loss"])))
     if cw.voltage_rms_max is not None:
-        cons_extra.append(("voltage", (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2
-                           - cp.trace(Wv["voltage"])))
+        cons_extra.append(("voltage", voltage_bound - cp.trace(Wv["voltage"])))
     if cw.peak_constraints:
         pb.peak(ds.peak_form, q / rho)   # |z4_i| <= 1 for int w^2 <= rho (B1 scaled by sqrt q)
     if cw.hinf_bound is not None:
         pb.bounded_real(1.0, cw.hinf_bound ** 2)
-    pb.region(ds.pole_region if region is None else region)
+    pb.region(region)
     for name, expr in cons_extra:
         pb.add_psd(name, cp.reshape(expr, (1, 1), order="F"))
-    status, dt = pb.solve(obj + ds.tie_break * (REGULARIZER_SCALE if aug.current_loop else 1e-2) * pb.regularizer(),
-                          ds.solver)
+    objective = obj + ds.tie_break * (REGULARIZER_SCALE if aug.current_loop else 1e-2) * pb.regularizer()
+    return _Compiled(pb=pb, objective=objective, h2=obj, Wv=Wv, sp=sp, Tx=Tx, demand=par)
+
+
+def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, region=None,
+                  voltage_scale: float = 1.0) -> ComfortLmi:
+    """Minimise the weighted H2 objective subject to the optional constraints (module docstring);
+    ``region``: the pole region imposed by LMIs (default ``design.pole_region``); ``voltage_scale``:
+    the LMIs' RMS-voltage budget is ``voltage_scale`` x ``design.comfort.voltage_rms_max``.
+
+    The problem is built once per thread for each :func:`_problem_key` and re-solved with the
+    demand (energy weight, power demand, voltage budget) set in its Parameters: the same solver
+    data as a fresh build, without canonicalizing it again."""
+    ds, cw = params.design, params.design.comfort
+    region = ds.pole_region if region is None else region
+    demand = _demand(params, voltage_scale)
+    if COMPILED_KEEP > 0:
+        cache = _COMPILED.__dict__.setdefault("problems", {})
+        key = _problem_key(params, scheme, aug, rho, region)
+        c = cache.pop(key, None) or _build_comfort(params, aug, rho, region)
+        cache[key] = c                   # most recently used last
+        while len(cache) > COMPILED_KEEP:
+            cache.pop(next(iter(cache)))
+        for k, v in demand.items():
+            c.demand[k].value = v
+    else:
+        c = _build_comfort(params, aug, rho, region, demand)
+    pb, Wv, obj, sp, Tx = c.pb, c.Wv, c.h2, c.sp, c.Tx
+    pb.tolerance = cw.solver_tolerance
+    status, dt = pb.solve(c.objective, ds.solver)
     if status not in _OK:
         # a numerical failure is not a proof of infeasibility: say which one it is
         what = ("the solver failed numerically on the LMIs" if status.startswith("solver_error")
