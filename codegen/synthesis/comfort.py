@@ -365,13 +365,18 @@ class _ComfortProblem(_Problem):
         t0 = time.perf_counter()
         tol = self.tolerance
         status, its, used = "", 0, []
-        for settings in (FAST_SETTINGS, FALLBACK_SETTINGS):
+        for attempt, settings in enumerate((FAST_SETTINGS, FALLBACK_SETTINGS)):
             used.append(settings)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    prob.solve(solver=cp.CLARABEL, **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol,
-                                                      "max_iter": 300, **settings})
+                    # first attempt: a new clarabel solver (cvxpy's warm start would update the one of
+                    # the problem's previous solve, an earlier design: other iterates); the fallback
+                    # with cvxpy's default, as it always ran (clarabel updates the first attempt's
+                    # solver where it allows a data update)
+                    prob.solve(solver=cp.CLARABEL, warm_start=attempt > 0,
+                               **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol, "max_iter": 300,
+                                  **settings})
                 its += prob.solver_stats.num_iters
                 status = str(prob.status)
             except cp.error.SolverError as exc:
@@ -409,7 +414,8 @@ class _Compiled:
 # Comfort problems built in this thread, by :func:`_problem_key`: a front redesigns the same problem
 # for another power demand (or energy weight, or voltage budget), and cvxpy then reuses its
 # canonicalization (the demand enters as Parameters; the solver data are those of a fresh build,
-# value for value). Per thread: a problem is not solved by two threads at once.
+# value for value; docs/design-notes.md#h2-outputs). Per thread: a problem is not solved by two
+# threads at once.
 _COMPILED = threading.local()
 COMPILED_KEEP = 4  # problems kept per thread (least recently used dropped); 0: a fresh build every time
 
@@ -431,10 +437,13 @@ def _problem_key(params: Params, scheme: str, aug: Augmented, rho: float, region
 
 def _demand(params: Params, voltage_scale: float) -> dict:
     """The values that change between the designs of a front: ``energy_weight`` (m^2/s^4/W),
-    ``min_power`` (W; 0 when unset) and ``voltage_bound`` ((RMS voltage budget / supply)^2, -;
-    0 when unset)."""
+    ``loss_max`` (W: ku q / 2 - ``min_power_w``, the largest power not recovered; 0 when unset) and
+    ``voltage_bound`` ((RMS voltage budget / supply)^2, -; 0 when unset)."""
     cw = params.design.comfort
-    return {"energy_weight": cw.energy_weight, "min_power": 0.0 if cw.min_power_w is None else cw.min_power_w,
+    # the loss allowed, ku q / 2 - min_power_w, is computed here as it always was (not by cvxpy from
+    # a Parameter min_power_w): the LMI data then agree to the last bit with a build from constants
+    return {"energy_weight": cw.energy_weight,
+            "loss_max": 0.0 if cw.min_power_w is None else params.vehicle.ku * road_intensity(params) / 2 - cw.min_power_w,
             "voltage_bound": 0.0 if cw.voltage_rms_max is None else
             (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2}
 
@@ -453,12 +462,10 @@ def _build_comfort(params: Params, aug: Augmented, rho: float, region, demand: d
     # P^-1 >= covariance (tau = 1; B1 carries sqrt(q): unit-intensity white input), E[z z'] <= W_k
     Wv = add_rms_outputs(pb, {name: (Cz @ Tx, Dz * su, 1.0, None) for name, (Cz, Dz) in aug.channels.items()},
                          name="h2")
-    veh = params.vehicle
     q = road_intensity(params)
-    par = {} if demand is not None else {k: cp.Parameter(nonneg=k != "min_power", name=k)
-                                         for k in ("energy_weight", "min_power", "voltage_bound")}
-    energy_weight, min_power, voltage_bound = (par[k] if demand is None else demand[k]
-                                               for k in ("energy_weight", "min_power", "voltage_bound"))
+    names = ("energy_weight", "loss_max", "voltage_bound")
+    par = {} if demand is not None else {k: cp.Parameter(nonneg=k != "loss_max", name=k) for k in names}
+    energy_weight, loss_max, voltage_bound = (par[k] if demand is None else demand[k] for k in names)
     cons_extra = []
     obj = cp.trace(Wv["comfort"])
     for name in ("stroke", "force"):
@@ -468,7 +475,7 @@ def _build_comfort(params: Params, aug: Augmented, rho: float, region, demand: d
         if cw.energy_weight > 0:
             obj = obj + energy_weight * cp.trace(Wv["loss"])
         if cw.min_power_w is not None:
-            cons_extra.append(("min_power", veh.ku * q / 2 - min_power - cp.trace(Wv["loss"])))
+            cons_extra.append(("min_power", loss_max - cp.trace(Wv["loss"])))   # ku q / 2 - P_min - E[loss]
     if cw.voltage_rms_max is not None:
         cons_extra.append(("voltage", voltage_bound - cp.trace(Wv["voltage"])))
     if cw.peak_constraints:

@@ -1,5 +1,5 @@
 """RMS (H2) outputs on the white road velocity: the LMIs shared by the comfort and the supply-aware
-designs, and the Gaussian exceedance of an RMS output.
+designs, and the Gaussian exceedance of an RMS output (docs/design-notes.md#h2-outputs).
 
 Road. At constant speed the road velocity of an ISO 8608 class is white with the intensity q
 (m^2/s) of :func:`codegen.road.velocity_intensity`: E[w(t) w(s)] = q delta(t - s)
