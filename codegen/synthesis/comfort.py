@@ -370,10 +370,10 @@ class _ComfortProblem(_Problem):
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    # first attempt: a new clarabel solver (cvxpy's warm start would update the one of
-                    # the problem's previous solve, an earlier design: other iterates); the fallback
-                    # with cvxpy's default, as it always ran (clarabel updates the first attempt's
-                    # solver where it allows a data update)
+                    # first attempt: a new clarabel solver, as for a fresh problem (cvxpy's warm start
+                    # would update the one of the problem's previous solve, an earlier design, where
+                    # clarabel allows a data update: it does not with these cones, measured, but that
+                    # is clarabel's choice); the fallback with cvxpy's default, as it always ran
                     prob.solve(solver=cp.CLARABEL, warm_start=attempt > 0,
                                **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol, "max_iter": 300,
                                   **settings})
