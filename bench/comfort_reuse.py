@@ -2,8 +2,11 @@
 cvxpy Parameters, :func:`codegen.synthesis.comfort.solve_comfort`) against a fresh build per design.
 
 Both paths run in this process, interleaved demand by demand (the machine's load falls on both
-alike); printed: the median design time of each path and their ratio, and whether the two paths
-gave the same designs (they must: the solver data are the same value for value).
+alike), timed in CPU seconds of this process (less disturbed than wall time on a shared machine;
+the solver runs on one thread). The reused path's first design builds the problem (a front's worker
+pays that once); printed: the CPU time of the further designs on each path and the median ratio
+per demand, the first design's, and whether the two paths gave the same designs (they must: the
+solver data are the same value for value).
 
 Usage: python bench/comfort_reuse.py [--demands 2.4,6.4,10.9,14.4] [--rounds 2]
 """
@@ -31,9 +34,9 @@ def _design(prm, reuse: bool) -> tuple[float, tuple]:
     keep = C.COMPILED_KEEP
     C.COMPILED_KEEP = keep if reuse else 0          # 0: every problem dropped, built afresh
     try:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = C.synthesize_comfort(prm, "S1")
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
     finally:
         C.COMPILED_KEEP = keep
     x = out["extra"]
@@ -50,6 +53,7 @@ def main() -> None:
     C.synthesize_comfort(P.override(base, "design.comfort", min_power_w=demands[0]), "S1")  # imports, JIT
     times = {True: [], False: []}
     same = True
+    C._COMPILED.__dict__.clear()    # the reused path starts with a build, as a worker does
     for _ in range(a.rounds):
         for d in demands:
             prm = P.override(base, "design.comfort", min_power_w=d)
@@ -58,11 +62,14 @@ def main() -> None:
             times[False].append(t_fresh)
             times[True].append(t_reuse)
             same = same and r_fresh == r_reuse
-            print(f"min_power_w {d:6.2f} W: fresh {t_fresh:.3f} s, reused {t_reuse:.3f} s, "
+            print(f"min_power_w {d:6.2f} W: CPU fresh {t_fresh:.3f} s, reused {t_reuse:.3f} s, "
                   f"W_k {r_reuse[0]:.6f} m/s^2, power {r_reuse[1]:.4f} W")
-    m_fresh, m_reuse = statistics.median(times[False]), statistics.median(times[True])
-    print(f"median design: fresh build {m_fresh:.3f} s, reused problem {m_reuse:.3f} s, "
-          f"ratio reused / fresh {m_reuse / m_fresh:.3f} (load average {os.getloadavg()[0]:.2f})")
+    fresh, reused = times[False][1:], times[True][1:]
+    ratio = statistics.median(r / f for f, r in zip(fresh, reused))   # per demand: the pair shares the load
+    print(f"first design (the reused path builds): CPU fresh {times[False][0]:.3f} s, reused "
+          f"{times[True][0]:.3f} s")
+    print(f"further designs: CPU fresh build {sum(fresh):.3f} s, reused problem {sum(reused):.3f} s in all; "
+          f"ratio reused / fresh {ratio:.3f} (median per demand; load average {os.getloadavg()[0]:.2f})")
     print("designs identical on both paths: " + ("yes" if same else "NO"))
 
 
