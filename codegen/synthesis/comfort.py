@@ -53,7 +53,9 @@ current-loop model the figures reported as predictions are those of the *exact* 
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
 import time
 from dataclasses import dataclass, replace
 
@@ -66,9 +68,11 @@ from ..energy import wk_analog
 from ..errors import ConfigError, InfeasibleDesign, VerificationError
 from ..params import Params, override
 from ..plant import plant, quarter_car, voltage_output
+from .h2 import add_rms_outputs, saturation_fraction
 from .lmi import _OK, Scaling, ScaledPlant, _Problem, scaling_for
 from .recover import StateSpace, recover
 from .verify import closed_loop, gramian
+from .verify import min_damping_ratio as _min_damping  # the closed-loop damping check of every mode
 
 WK_ORDERS = (2, 4, 6, 8)
 # 2-state design approximation of W_k, k (s + z) / (s^2 + 2 zeta wn s + wn^2): least-squares fit of
@@ -80,15 +84,11 @@ INPUT_LEAK = 1.0  # rad/s: a_u of the input filter u' = -a_u u + nu, far below t
 # ---- road and W_k ---------------------------------------------------------------------------
 
 def road_intensity(params: Params) -> float:
-    """q (m^2/s): E[w(t) w(s)] = q delta(t - s) for the configured ISO 8608 road (``params.road``).
-
-    The one-sided PSD of the road velocity is S_w = (2 pi n0)^2 Gd(n0) V (m^2/s^2/Hz) and a white
-    noise of intensity q has one-sided PSD 2 q.
-    """
-    from ..road import ISO_N0, iso_gd0
-    r = params.road
-    V = r.speed_kmh / 3.6
-    return 0.5 * (2 * math.pi * ISO_N0) ** 2 * iso_gd0(r.iso_class) * V
+    """q (m^2/s): E[w(t) w(s)] = q delta(t - s) for the configured ISO 8608 road (``params.road``):
+    :func:`codegen.road.velocity_intensity` of its class and speed (half the one-sided PSD
+    (2 pi n0)^2 Gd(n0) V)."""
+    from ..road import velocity_intensity
+    return velocity_intensity(params.road.iso_class, params.road.speed_kmh)
 
 
 def wk_state_space(order: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -353,23 +353,30 @@ class _ComfortProblem(_Problem):
     tolerance: float = 3e-9
     iterations: int | None = None
     attempts: tuple = ()
+    _compiled: tuple | None = None  # (objective, cvxpy Problem) of the last solve
 
     def solve(self, objective, solver: str) -> tuple[str, float]:
         if solver != "clarabel":
             return super().solve(objective, solver)
         import warnings
-        cons = [M >> self.margin * np.eye(M.shape[0]) for _, M in self.psd]
-        prob = cp.Problem(cp.Minimize(objective), cons)
+        if self._compiled is None or self._compiled[0] is not objective:
+            self._compiled = (objective, self.problem(objective))  # re-solved: cvxpy keeps its canonicalization
+        prob = self._compiled[1]
         t0 = time.perf_counter()
         tol = self.tolerance
         status, its, used = "", 0, []
-        for settings in (FAST_SETTINGS, FALLBACK_SETTINGS):
+        for attempt, settings in enumerate((FAST_SETTINGS, FALLBACK_SETTINGS)):
             used.append(settings)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    prob.solve(solver=cp.CLARABEL, **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol,
-                                                      "max_iter": 300, **settings})
+                    # first attempt: a new clarabel solver, as for a fresh problem (cvxpy's warm start
+                    # would update the one of the problem's previous solve, an earlier design, where
+                    # clarabel allows a data update: it does not with these cones, measured, but that
+                    # is clarabel's choice); the fallback with cvxpy's default, as it always ran
+                    prob.solve(solver=cp.CLARABEL, warm_start=attempt > 0,
+                               **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol, "max_iter": 300,
+                                  **settings})
                 its += prob.solver_stats.num_iters
                 status = str(prob.status)
             except cp.error.SolverError as exc:
@@ -390,11 +397,60 @@ class ComfortLmi:
     Tx: np.ndarray
 
 
-def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, region=None,
-                  voltage_scale: float = 1.0) -> ComfortLmi:
-    """Minimise the weighted H2 objective subject to the optional constraints (module docstring);
-    ``region``: the pole region imposed by LMIs (default ``design.pole_region``); ``voltage_scale``:
-    the LMIs' RMS-voltage budget is ``voltage_scale`` x ``design.comfort.voltage_rms_max``."""
+@dataclass
+class _Compiled:
+    """One comfort LMI problem, built once and solved for any demand (:func:`solve_comfort`): the
+    problem, its objective, the channels' bounds and the demand as cvxpy Parameters."""
+
+    pb: _ComfortProblem
+    objective: cp.Expression
+    h2: cp.Expression        # the weighted H2 objective without the tie-break term
+    Wv: dict
+    sp: ScaledPlant
+    Tx: np.ndarray
+    demand: dict            # name -> cp.Parameter (an empty dict: the demand built in as constants)
+
+
+# Comfort problems built in this thread, by :func:`_problem_key`: a front redesigns the same problem
+# for another power demand (or energy weight, or voltage budget), and cvxpy then reuses its
+# canonicalization (the demand enters as Parameters; the solver data are those of a fresh build,
+# value for value; docs/design-notes.md#h2-outputs). Per thread: a problem is not solved by two
+# threads at once.
+_COMPILED = threading.local()
+COMPILED_KEEP = 4  # problems kept per thread (least recently used dropped); 0: a fresh build every time
+
+
+def _problem_key(params: Params, scheme: str, aug: Augmented, rho: float, region) -> tuple:
+    """What shapes the comfort LMIs apart from the demand: every parameter but the values of
+    ``energy_weight``, ``min_power_w`` and ``voltage_rms_max`` (their presence counts), the
+    scheme, rho, the region and the design model's data."""
+    cw = params.design.comfort
+    shape = override(params, "design.comfort", energy_weight=float(cw.energy_weight > 0),
+                     min_power_w=None if cw.min_power_w is None else 0.0,
+                     voltage_rms_max=None if cw.voltage_rms_max is None else 1.0)
+    data = hashlib.sha256()
+    for M in (aug.A, aug.B1, aug.B2, aug.Cy, aug.C2, aug.D22, aug.Chinf, aug.Dhinf,
+              *(m for ch in aug.channels.values() for m in ch)):
+        data.update(np.ascontiguousarray(M, float).tobytes())
+    return (shape, scheme, rho, region, tuple(aug.channels), aug.current_loop, data.hexdigest())
+
+
+def _demand(params: Params, voltage_scale: float) -> dict:
+    """The values that change between the designs of a front: ``energy_weight`` (m^2/s^4/W),
+    ``loss_max`` (W: ku q / 2 - ``min_power_w``, the largest power not recovered; 0 when unset) and
+    ``voltage_bound`` ((RMS voltage budget / supply)^2, -; 0 when unset)."""
+    cw = params.design.comfort
+    # the loss allowed, ku q / 2 - min_power_w, is computed here as it always was (not by cvxpy from
+    # a Parameter min_power_w): the LMI data then agree to the last bit with a build from constants
+    return {"energy_weight": cw.energy_weight,
+            "loss_max": 0.0 if cw.min_power_w is None else params.vehicle.ku * road_intensity(params) / 2 - cw.min_power_w,
+            "voltage_bound": 0.0 if cw.voltage_rms_max is None else
+            (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2}
+
+
+def _build_comfort(params: Params, aug: Augmented, rho: float, region, demand: dict | None = None) -> _Compiled:
+    """The comfort LMIs (module docstring) on ``aug``; the demand (:func:`_demand`) as cvxpy
+    Parameters, or with ``demand`` given built in as those constants."""
     ds, cw = params.design, params.design.comfort
     Tx, su, Ty = _scaling(params, aug.n_wk, aug.current_loop)
     Ti, Tyi = np.linalg.inv(Tx), np.linalg.inv(Ty)
@@ -402,21 +458,14 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
                      D11=np.zeros((aug.Chinf.shape[0], 1)), D12=aug.Dhinf * su, C2=aug.C2 @ Tx,
                      D22=aug.D22 * su, Cy=Tyi @ aug.Cy @ Tx, scaling=Scaling(Tx=Tx, su=su, Ty=Ty))
     pb = _ComfortProblem(sp, ds.lmi_margin)
-    pb.tolerance = cw.solver_tolerance
-    # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI
-    pb.stability()          # P^-1 >= covariance (B1 carries sqrt(q): unit-intensity white input)
-    n = sp.A.shape[0]
-    I = np.eye(n)
-    Wv = {}
-    for name, (Cz, Dz) in aug.channels.items():
-        R = Cz @ Tx @ pb.X + (Dz * su) @ pb.Ch
-        S = Cz @ Tx + (Dz * su) @ pb.Dh @ sp.Cy
-        nz = Cz.shape[0]
-        W = cp.Variable((nz, nz), symmetric=True, name=f"W_{name}")
-        pb.add_psd(f"h2[{name}]", cp.bmat([[pb.X, I, R.T], [I, pb.Y, S.T], [R, S, W]]))
-        Wv[name] = W
-    veh = params.vehicle
+    # no separate coupling LMI [[X, I], [I, Y]] > 0: it is a principal block of every H2 channel LMI.
+    # P^-1 >= covariance (tau = 1; B1 carries sqrt(q): unit-intensity white input), E[z z'] <= W_k
+    Wv = add_rms_outputs(pb, {name: (Cz @ Tx, Dz * su, 1.0, None) for name, (Cz, Dz) in aug.channels.items()},
+                         name="h2")
     q = road_intensity(params)
+    names = ("energy_weight", "loss_max", "voltage_bound")
+    par = {} if demand is not None else {k: cp.Parameter(nonneg=k != "loss_max", name=k) for k in names}
+    energy_weight, loss_max, voltage_bound = (par[k] if demand is None else demand[k] for k in names)
     cons_extra = []
     obj = cp.trace(Wv["comfort"])
     for name in ("stroke", "force"):
@@ -424,21 +473,48 @@ def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, regio
             obj = obj + cp.trace(Wv[name])
     if "loss" in Wv:
         if cw.energy_weight > 0:
-            obj = obj + cw.energy_weight * cp.trace(Wv["loss"])
+            obj = obj + energy_weight * cp.trace(Wv["loss"])
         if cw.min_power_w is not None:
-            cons_extra.append(("min_power", veh.ku * q / 2 - cw.min_power_w - cp.trace(Wv["loss"])))
+            cons_extra.append(("min_power", loss_max - cp.trace(Wv["loss"])))   # ku q / 2 - P_min - E[loss]
     if cw.voltage_rms_max is not None:
-        cons_extra.append(("voltage", (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2
-                           - cp.trace(Wv["voltage"])))
+        cons_extra.append(("voltage", voltage_bound - cp.trace(Wv["voltage"])))
     if cw.peak_constraints:
         pb.peak(ds.peak_form, q / rho)   # |z4_i| <= 1 for int w^2 <= rho (B1 scaled by sqrt q)
     if cw.hinf_bound is not None:
         pb.bounded_real(1.0, cw.hinf_bound ** 2)
-    pb.region(ds.pole_region if region is None else region)
+    pb.region(region)
     for name, expr in cons_extra:
         pb.add_psd(name, cp.reshape(expr, (1, 1), order="F"))
-    status, dt = pb.solve(obj + ds.tie_break * (REGULARIZER_SCALE if aug.current_loop else 1e-2) * pb.regularizer(),
-                          ds.solver)
+    objective = obj + ds.tie_break * (REGULARIZER_SCALE if aug.current_loop else 1e-2) * pb.regularizer()
+    return _Compiled(pb=pb, objective=objective, h2=obj, Wv=Wv, sp=sp, Tx=Tx, demand=par)
+
+
+def solve_comfort(params: Params, scheme: str, aug: Augmented, rho: float, region=None,
+                  voltage_scale: float = 1.0) -> ComfortLmi:
+    """Minimise the weighted H2 objective subject to the optional constraints (module docstring);
+    ``region``: the pole region imposed by LMIs (default ``design.pole_region``); ``voltage_scale``:
+    the LMIs' RMS-voltage budget is ``voltage_scale`` x ``design.comfort.voltage_rms_max``.
+
+    The problem is built once per thread for each :func:`_problem_key` and re-solved with the
+    demand (energy weight, power demand, voltage budget) set in its Parameters: the same solver
+    data as a fresh build, without canonicalizing it again."""
+    ds, cw = params.design, params.design.comfort
+    region = ds.pole_region if region is None else region
+    demand = _demand(params, voltage_scale)
+    if COMPILED_KEEP > 0:
+        cache = _COMPILED.__dict__.setdefault("problems", {})
+        key = _problem_key(params, scheme, aug, rho, region)
+        c = cache.pop(key, None) or _build_comfort(params, aug, rho, region)
+        cache[key] = c                   # most recently used last
+        while len(cache) > COMPILED_KEEP:
+            cache.pop(next(iter(cache)))
+        for k, v in demand.items():
+            c.demand[k].value = v
+    else:
+        c = _build_comfort(params, aug, rho, region, demand)
+    pb, Wv, obj, sp, Tx = c.pb, c.Wv, c.h2, c.sp, c.Tx
+    pb.tolerance = cw.solver_tolerance
+    status, dt = pb.solve(c.objective, ds.solver)
     if status not in _OK:
         # a numerical failure is not a proof of infeasibility: say which one it is
         what = ("the solver failed numerically on the LMIs" if status.startswith("solver_error")
@@ -553,8 +629,7 @@ def _statistics(params: Params, A: np.ndarray, B: np.ndarray, rows: dict, wk_ord
     q = road_intensity(params)
     rms_v = math.sqrt(max(cov(rows["U"], rows["U"]), 0.0)) if rows.get("U") is not None else float("inf")
     wk = math.sqrt(max(float((np.hstack([np.zeros(nc), C_w[0]]) @ Sig @ np.hstack([np.zeros(nc), C_w[0]]))), 0.0))
-    sat = math.erfc(m.supply_voltage / rms_v / math.sqrt(2)) if math.isfinite(rms_v) and rms_v > 0 else (
-        1.0 if rms_v else 0.0)
+    sat = saturation_fraction(m.supply_voltage, rms_v)  # 1 for an infinite RMS voltage
     return ComfortVerification(
         rms_body_acc_wk=wk, rms_body_acc=math.sqrt(cov(rows["acc"], rows["acc"])),
         rms_stroke=math.sqrt(cov(rows["stroke"], rows["stroke"])), rms_force=math.sqrt(Euu), rms_voltage=rms_v,
@@ -656,12 +731,7 @@ def design_model_statistics(params: Params, aug: Augmented, k: StateSpace) -> Co
     return ComfortVerification(
         rms_body_acc_wk=math.sqrt(var["comfort"]), rms_body_acc=nan, rms_stroke=nan, rms_force=nan,
         rms_voltage=rms_v, avg_power_regen_w=p, avg_power_identity_w=p,
-        voltage_saturation_predicted=math.erfc(us / rms_v / math.sqrt(2)) if rms_v > 0 else 0.0, stable=True)
-
-
-def _min_damping(poles: np.ndarray) -> float:
-    mag = np.abs(poles)
-    return float(np.min(-poles.real / np.where(mag > 0, mag, 1.0))) if poles.size else 1.0
+        voltage_saturation_predicted=saturation_fraction(us, rms_v), stable=True)
 
 
 class LoopModelVoltageError(VerificationError):
