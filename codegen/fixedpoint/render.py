@@ -37,22 +37,25 @@ def _aw_narrow(plan: FixedPlan) -> bool:
 
 
 def _applied_narrow(plan: FixedPlan) -> bool:
-    """fixed32 ``upper_applied`` in 32-bit arithmetic: with e_ref_mul = 1, e_meas_mul = 2^sa (sa >=
-    1) and no rounding of the new i_ref, round_shift(im 2^sa - i_last, sa) = im + ((2^(sa-1) -
-    i_last) >> sa) exactly (im 2^sa is a multiple of 2^sa), the bracket and the sum fit int32 for
-    |im| <= aw_i_max_meas_q, |i_last| <= i_max_q (then the word clamp never acts), and
-    im 2^sa fits int32; the new i_ref clamp(im 2^sa, +-i_max_q) needs a clamp only at the ends
-    |im| = aw_i_max_meas_q when (aw_i_max_meas_q - 1) 2^sa <= i_max_q: the same integers as the
-    int64 expression of the bit-true model."""
+    """fixed32 ``upper_applied`` in 32-bit arithmetic. With e_ref_mul = 1, e_meas_mul = 2^m
+    (0 <= m <= sa, sa = aw_applied_shift >= 1) and no rounding of the new i_ref, the model's
+    round_shift(im 2^m - i_last, sa) = floor((im 2^m + b) / 2^sa) with b = 2^(sa-1) - i_last equals
+    (im + (b >> m)) >> (sa - m) exactly: im 2^m + b = 2^m (im + (b >> m)) + r with 0 <= r < 2^m,
+    and floor(floor(x / 2^m) / 2^(sa-m)) = floor(x / 2^sa). b and im + (b >> m) fit int32 for
+    |im| <= aw_i_max_meas_q, |i_last| <= i_max_q (then the word clamp never acts), and im 2^m fits
+    int32; the new i_ref clamp(im 2^m, +-i_max_q) needs a clamp only at the ends
+    |im| = aw_i_max_meas_q when (aw_i_max_meas_q - 1) 2^m <= i_max_q: the same integers as the
+    int64 expression of the bit-true model (code size on the M0: about 70 B less)."""
     if plan.word != 32 or not plan.aw_rows:
         return False
-    sa = plan.aw_applied_shift
-    if sa < 1 or plan.e_ref_mul != 1 or plan.e_meas_mul != 1 << sa or plan.aw_iref_shift != 0:
+    sa, mul = plan.aw_applied_shift, plan.e_meas_mul
+    m = mul.bit_length() - 1
+    if sa < 1 or plan.e_ref_mul != 1 or mul != 1 << m or m > sa or plan.aw_iref_shift != 0:
         return False
     lim = (1 << 31) - 1
     bracket = plan.i_max_q + (1 << (sa - 1))
-    return (bracket <= lim and plan.aw_i_max_meas_q + (bracket >> sa) + 1 <= lim
-            and plan.aw_i_max_meas_q << sa <= lim and (plan.aw_i_max_meas_q - 1) << sa <= plan.i_max_q)
+    return (bracket <= lim and plan.aw_i_max_meas_q + (bracket >> m) + 1 <= lim
+            and plan.aw_i_max_meas_q << m <= lim and (plan.aw_i_max_meas_q - 1) << m <= plan.i_max_q)
 
 
 def _row_kinds(plan: FixedPlan) -> dict:
@@ -73,6 +76,8 @@ def _row_kinds(plan: FixedPlan) -> dict:
                                                   and slot[i][0] == "xi" for i, r in plan.aw_rows),
             "aw_narrow": _aw_narrow(plan),
             "applied_narrow": _applied_narrow(plan),
+            # upper_applied (narrow form): e_meas_mul = 2^applied_m
+            "applied_m": plan.e_meas_mul.bit_length() - 1,
             # the anti-windup rows are x0 .. x{nk-1} in order: the loop indexes xi directly
             "aw_identity": [plan.slots[i] for i, _ in plan.aw_rows] == [("xi", k) for k in range(plan.nk)],
             "er_names": [f"x{i}" for i in plan.er_slots],
