@@ -15,7 +15,12 @@ code size (text/data/bss of the controller objects) and the state size of both i
 targets of issue 5 (the M4F one tightened by issue 13): M4F float upper <= 3.5 instructions per
 MAC; M0 fixed32 upper <= 1 200, fixed16 <= 400; both loops on the M0 in fixed point <= 2 KiB text and <= 128 B state.
 
-Usage: ``python bench/codegen_targets.py [--steps 200]``.
+One table per design: the paper-mode S1 (``--mode paper``) and the default comfort controller
+(``--mode comfort``: ``emit --scheme S1 --mode comfort``, the order-reduced controller of issue 10
+with a feedthrough D; docs/design-notes.md#m0-budget), each over its own PIL sequence and with the
+same targets.
+
+Usage: ``python bench/codegen_targets.py [--steps 200] [--mode paper|comfort|both]`` (default both).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ import numpy as np  # noqa: E402
 
 from codegen import fixedpoint as fp  # noqa: E402
 from codegen import params as P  # noqa: E402
-from codegen.emit import build as ebuild  # noqa: E402
+from codegen.emit import discrete_design, emission  # noqa: E402
 from codegen.targets import build, pil  # noqa: E402
 
 KINDS = ("float", "fixed16", "fixed32")
@@ -47,9 +52,9 @@ N_SHORT = 10
 def sources(kind: str, dd, seq, target: str):
     """(files, sources, core sources, prefix, upper MAC count) of the PIL program for a kind, as
     emitted for ``target`` ("host", "cortex-m4f", "cortex-m0"; float emissions differ per target:
-    explicit fmaf chains on the M4F only)."""
+    explicit fmaf chains on the M4F only) from the discrete design ``dd``."""
     if kind == "float":
-        em = ebuild(P.load(None), "S1", precision="float", target=target)
+        em = emission(dd, "float", target)
         ins = pil.float_inputs(seq, em.discrete.ranges)
         f = {k: v for k, v in em.files.items() if k.endswith((".c", ".h"))}
         f.update({"pil.c": pil.pil_program(), "pil_config.h": pil.pil_config(pil.float_api(em.prefix)),
@@ -112,16 +117,11 @@ def state_bytes(target, f, prefix, kind, work) -> int:
     return int(re.search(r"^[0-9a-f]+ ([0-9a-f]+) \w state_probe$", out, re.M).group(1), 16)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=200, help="steps of the long loop (default 200)")
-    args = ap.parse_args(argv)
-    for t in ("arm-none-eabi-gcc", "qemu-system-arm"):
-        build.require(t)
-    from codegen.emit import discrete_design
-    dd = discrete_design(P.load(None), "S1")
+def measure(dd, steps: int) -> list[dict]:
+    """One row per (precision, target) of the design ``dd``: instructions per step of each block on
+    QEMU and on the host (callgrind), upper MACs, code size, state size, soft-float helpers."""
     seq = pil.reference_sequence(dd)
-    n_long = N_SHORT + args.steps
+    n_long = N_SHORT + steps
     rows = []
     with tempfile.TemporaryDirectory() as td:
         work = Path(td)
@@ -131,16 +131,21 @@ def main(argv=None) -> int:
             for target in TARGETS:
                 f, srcs, core, prefix, macs = sources(kind, dd, seq, target)
                 w = work / kind / target
-                steps = {b: qemu_per_step(target, f, srcs, b, n_long, w) for b in BLOCKS}
+                st = {b: qemu_per_step(target, f, srcs, b, n_long, w) for b in BLOCKS}
                 img = build.cross_build(target, f, srcs, w / "size", defines=("PIL_BENCH_UPPER=1",))
                 size = build.object_sizes([img.objects[c] for c in core])
                 soft = sorted(s for s in build.defined_symbols(img.elf) if re.match(r"__aeabi_[fd]", s))
-                rows.append({"kind": kind, "target": target, "macs": macs, "steps": steps, "host": host,
+                rows.append({"kind": kind, "target": target, "macs": macs, "steps": st, "host": host,
                              "size": size, "state": state_bytes(target, f, prefix, kind, w),
                              "soft_float": len(soft)})
+    return rows
+
+
+def report(title: str, rows: list[dict], steps: int) -> list[tuple[str, float, float]]:
+    """Print the table and the targets of one design; returns the checks (name, value, limit)."""
     base = next(r for r in rows if r["kind"] == "float" and r["target"] == "cortex-m4f")["steps"]["upper"]
-    print(f"instructions per step, call included (QEMU exact count; host: callgrind Ir); "
-          f"{args.steps} steps over the PIL sequence; baseline = M4F float upper step ({base:.1f})")
+    print(f"{title}\ninstructions per step, call included (QEMU exact count; host: callgrind Ir); "
+          f"{steps} steps over the PIL sequence; baseline = M4F float upper step ({base:.1f})")
     print(f"{'precision':9s} {'target':10s} {'upper':>8s} {'/MAC':>6s} {'x base':>7s} {'current':>8s} "
           f"{'host up':>8s} {'host cur':>8s} {'text':>6s} {'data':>5s} {'bss':>4s} {'state B':>7s} {'softfp':>6s}")
     for r in rows:
@@ -163,6 +168,25 @@ def main(argv=None) -> int:
     print("\ntargets (issue 5):")
     for name, val, lim in checks:
         print(f"  {name:40s} {val:9.2f}  {'met' if val <= lim else 'MISSED'}")
+    return checks
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=200, help="steps of the long loop (default 200)")
+    ap.add_argument("--mode", choices=("paper", "comfort", "both"), default="both",
+                    help="design: paper-mode S1, the default comfort controller, or both (default)")
+    args = ap.parse_args(argv)
+    for t in ("arm-none-eabi-gcc", "qemu-system-arm"):
+        build.require(t)
+    modes = ("paper", "comfort") if args.mode == "both" else (args.mode,)
+    for i, mode in enumerate(modes):
+        dd = discrete_design(P.load(None), "S1", mode=mode)
+        title = ("S1, paper mode" if mode == "paper" else
+                 f"S1, comfort mode (the default comfort controller, order {dd.Ad.shape[0]})")
+        if i:
+            print()
+        report(title, measure(dd, args.steps), args.steps)
     return 0
 
 

@@ -66,6 +66,9 @@ def _row_kinds(plan: FixedPlan) -> dict:
     slot = plan.slots
     names = lambda a: [f"x{i}" for i in range(plan.nk) if slot[i][0] == a]  # noqa: E731
     return {"wide": any(r.wide for r in rows) or o.wide,
+            # a state row narrows a 64-bit sum to an int32 state through the shared <prefix>_store32 (every
+            # fixed32 row without error feedback, and the wide rows of fixed16 without it)
+            "store32": any(not r.ef and (r.wide or plan.acc == 64) for r in rows),
             "wide_fine": any(r.wide and r.fine_terms for r in ext + [o]),
             "narrow_fine": any(not r.wide and r.fine_terms for r in ext + [o]),
             "narrow_x": any(not r.wide for r in ext),
