@@ -13,7 +13,6 @@ from __future__ import annotations
 import functools
 import json
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -30,20 +29,21 @@ PRECISIONS = ("fixed16", "fixed32")
 TEXT_BUDGET_B = 2048
 STATE_BUDGET_B = 128
 ARM_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm")
-INSTALL = "apt-get install gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi (bash scripts/setup.sh)"
 
 
 def _require(*tools: str) -> None:
-    """Fail (never skip) naming what to install."""
+    """Fail (never skip) naming what to install (codegen.targets.build.require's hint: the apt
+    packages gcc-arm-none-eabi, qemu-system-arm, ...)."""
     for t in tools:
-        if shutil.which(t) is None:
-            pytest.fail(f"{t} not found: {INSTALL}", pytrace=False)
+        try:
+            build.require(t)
+        except build.ToolMissing as exc:
+            pytest.fail(str(exc), pytrace=False)
 
 
 @pytest.fixture(scope="module")
 def emitted(tmp_path_factory):
     """{precision: output folder} of ``emit --scheme S1 --mode comfort --target cortex-m0``."""
-    _require(*ARM_TOOLS)
     out = {}
     for precision in PRECISIONS:
         d = tmp_path_factory.mktemp(f"comfort-{precision}")
@@ -89,6 +89,7 @@ def _nstates(folder, prefix: str) -> int:
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_comfort_controller_fits_the_m0_budget(emitted, precision):
+    _require(*ARM_TOOLS)
     folder = emitted[precision]
     prefix = fp.prefix_for(precision, "S1")
     obj = _compile(folder, f"{prefix}.c")
@@ -108,10 +109,11 @@ def test_comfort_controller_fits_the_m0_budget(emitted, precision):
     m = re.search(r"^[0-9a-f]+ ([0-9a-f]+) \w state_probe$", nm, re.M)
     assert m, nm
     state = int(m.group(1), 16)
-    # upper: nk states of the word (or int32 for wide blocks), residues, status, faults, i_ref;
-    # current: sigma, status, faults -- at least that much, so the probe measured the real structs
+    # upper: nk states of the word (or int32 for wide blocks), residues, status, faults (unsigned
+    # int, 4 B on the M0), i_ref; current: sigma (int32), status, faults -- at least that much, so
+    # the probe measured the real structs
     word = 2 if precision == "fixed16" else 4
-    assert 4 * 3 + word * (_nstates(folder, prefix) + 1) <= state <= STATE_BUDGET_B, state
+    assert 5 * 4 + word * (_nstates(folder, prefix) + 1) <= state <= STATE_BUDGET_B, state
 
 
 def test_synth_reports_the_emitted_controller_order(emitted, capsys):
@@ -144,7 +146,7 @@ def _pil_files(folder, precision: str):
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_comfort_c_equals_the_model_on_host_and_m0(emitted, precision, tmp_path):
-    _require("gcc", "qemu-system-arm")
+    _require("gcc", "qemu-system-arm", *ARM_TOOLS)
     f, srcs, ins = _pil_files(emitted[precision], precision)
     p = _plan(precision)
     model = pil.model_output(p, ins)
