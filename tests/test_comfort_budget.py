@@ -209,3 +209,27 @@ def test_comfort_fixed32_upper_applied_32_bit_form_equals_the_model(emitted, tmp
             assert lib.sil_upper_step(buf, s, v, ctypes.byref(st)) == model.step_int(s, v), (trial, r)
             assert st.value == model.status, (trial, r)
     assert n_sat > 0  # limited steps happened: the last i_ref reached +-i_max
+
+
+# the instruction budgets of bench/codegen_targets.py (issue 5) for the M0 upper step
+UPPER_INSTRUCTION_BUDGET = {"fixed16": 400, "fixed32": 1200}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_comfort_upper_step_within_the_m0_instruction_budget(emitted, precision, tmp_path):
+    """Instructions per upper step on the emulated M0 (QEMU exact count, the bench's method: the
+    slope between 10 and 110 steps over the PIL sequence, less the slope of the same loop without
+    the call)."""
+    _require("qemu-system-arm", *ARM_TOOLS)
+    f, srcs, _ = _pil_files(emitted[precision], precision)
+    counts = {}
+    for base in (False, True):
+        for n in (10, 110):
+            defs = (f"PIL_BENCH_UPPER={n}",) + (("PIL_BENCH_BASELINE",) if base else ())
+            img = build.cross_build("cortex-m0", f, srcs, tmp_path / f"{n}-{int(base)}", defines=defs)
+            counts[base, n] = build.count_instructions("cortex-m0", img.elf)
+    per_step = ((counts[False, 110] - counts[False, 10]) - (counts[True, 110] - counts[True, 10])) / 100
+    # at least one 32 x 32 product's worth per multiply-accumulate (the count is real)
+    assert per_step > len(_plan(precision).upper_output_row.terms)
+    assert per_step <= UPPER_INSTRUCTION_BUDGET[precision], f"{precision}: {per_step:.1f} instructions per upper step"
