@@ -1,8 +1,9 @@
 """The default comfort controller on the Cortex-M0 (issue 10, item 6; docs/design-notes.md#m0-budget):
 both loops in fixed16 and fixed32 within the budgets of today's benches (text <= 2 KiB, state
 <= 128 B), measured independently of the emitter's own report (arm-none-eabi-gcc with the flags of
-the emitted Makefile, arm-none-eabi-size, a sizeof probe); the controller order that
-``synth --mode comfort --json`` reports is the one emitted; and the emitted integer C computes
+the emitted Makefile, arm-none-eabi-size, a sizeof probe), the upper step within the M0
+instruction budgets (slow); the controller order that ``synth --mode comfort --json`` reports is
+the one emitted; the C is warning-free under the strict flags (gcc, clang); and the integer C computes
 exactly what the bit-true Python model computes, on the host and on the emulated M0 (the comfort
 controller exercises forms the paper-mode S1 does not: two row shifts, and the 32-bit
 ``upper_applied`` with e_meas_mul = 2^m < 2^sa). Missing toolchain: the tests FAIL naming what to
@@ -128,6 +129,21 @@ def test_synth_reports_the_emitted_controller_order(emitted, capsys):
         # the emitted plan has one state row per state of the reduced controller
         plan = json.loads((folder / f"{prefix}_plan.json").read_text())
         assert sum(1 for r in plan["upper_rows"] if re.fullmatch(r"x\d+", r["dst"])) == after
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+def test_comfort_c_is_warning_free_under_the_strict_flags(emitted, cc, tmp_path):
+    """The comfort emission (both word lengths, with the M0's split product forced on and off, at
+    -O0/-O2/-Os) compiles without any diagnostic under codegen.cflags.STRICT."""
+    from codegen.cflags import STRICT
+    _require(cc)
+    for precision in PRECISIONS:
+        src = emitted[precision] / f"{fp.prefix_for(precision, 'S1')}.c"
+        for opt in ("-O0", "-O2", "-Os"):
+            for defs in ((), ("-DREGEN_FX_SPLIT_MUL",)):
+                r = subprocess.run([cc, *STRICT, opt, *defs, "-c", "-o", str(tmp_path / "x.o"), str(src)],
+                                   capture_output=True, text=True, timeout=120)
+                assert r.returncode == 0 and not (r.stdout + r.stderr).strip(), (precision, cc, opt, defs, r.stderr)
 
 
 def _pil_files(folder, precision: str):
