@@ -119,7 +119,7 @@ def add_cluster_arguments(p: argparse.ArgumentParser, tasks: str) -> None:
     (an existing dask scheduler) for the dask tasks described by ``tasks``."""
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help=f"dask.distributed LocalCluster worker processes for {tasks} "
-                        "(default 1: in process)")
+                        "(default: 1, in process)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="tcp://host:8786 of an existing dask scheduler to run the tasks on instead "
                         "(its workers need this codegen)")
