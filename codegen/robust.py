@@ -190,7 +190,8 @@ def evaluate(design, params: Params, *, grid_n: int | None = None, road_duration
              progress=None) -> dict:
     """Evaluate ``design`` at every vertex of ``params.robust`` and, with ``grid_n``, on the grid.
 
-    Returns {"box": {name: [lo, hi]}, "nominal": metrics at the nominal point, "vertices": [...],
+    Returns {"box": {name: [lo, hi]}, "road": the road of ``rms_body_acc_wk_class_c`` (iso_class,
+    speed_kmh, duration_s, seed), "nominal": metrics at the nominal point, "vertices": [...],
     "grid": [...], "worst": worst_cases over all, "all_stable", "all_bump_ok", "vertices_stable",
     "vertices_bump_ok"}.
     """
@@ -209,6 +210,9 @@ def evaluate(design, params: Params, *, grid_n: int | None = None, road_duration
     vres, gres = res[:len(vs)], res[len(vs):]
     return {"scheme": design.scheme, "mode": design.mode, "rho": fd.rho,
             "box": {k: [lo, hi] for k, (_, lo, hi) in box(params).items()},
+            # the road of every rms_body_acc_wk_class_c below (docs/design-notes.md#json-roads)
+            "road": {"iso_class": "C", "speed_kmh": params.road.speed_kmh, "duration_s": road_duration,
+                     "seed": 0},
             "nominal": nominal, "vertices": vres, "grid": gres, "worst": worst_cases(res),
             "vertices_stable": all(r["stable"] for r in vres),
             "vertices_bump_ok": all(r["bump_constraints_ok"] for r in vres),

@@ -143,6 +143,8 @@ def test_cli_worst_case_table_of_the_default_s1(tmp_path):
     for w in obj["worst"]:                                 # worst = max over the evaluated points
         assert w["worst"] == max(p[w["metric"]] for p in obj["vertices"])
     prm = P.load(cfg)
+    # the road of the W_k figures is in the JSON beside them (docs/design-notes.md#json-roads)
+    assert obj["road"] == {"iso_class": "C", "speed_kmh": prm.road.speed_kmh, "duration_s": 0.5, "seed": 0}
     d = design_for(prm, "S1", "paper")
     # H-infinity at the worst point again, from verify's closed loop with the phi-scaled plant
     from codegen.synthesis.verify import closed_loop
