@@ -232,3 +232,31 @@ def test_report_pil_refusals(tmp_path, monkeypatch, capsys):
     assert rc == 2 and len(err) == 1, err
     assert "--report-pil" in err[0] and "qemu-system-arm not found" in err[0] and "apt-get install" in err[0]
     assert not out.exists()
+
+
+def test_pil_not_bit_exact_exits_1_and_keeps_the_files(tmp_path, monkeypatch, capsys):
+    """A target whose outputs differ (one digit of QEMU's real output changed, as a miscompiled or
+    faulty target would give): the emission is written, report.html says NO, the manifest and
+    the JSON say bit_exact false, a warning is printed and the exit status is 1."""
+    fc.require_tools("arm-none-eabi-gcc", "qemu-system-arm", "arm-none-eabi-nm", "make")
+    real = build.run_qemu
+
+    def faulty(target, elf, **kw):
+        rc, text = real(target, elf, **kw)
+        i = next(k for k, c in enumerate(text) if c.isdigit())
+        return rc, text[:i] + ("1" if text[i] != "1" else "2") + text[i + 1:]
+
+    monkeypatch.setattr(build, "run_qemu", faulty)
+    out = tmp_path / "o"
+    capsys.readouterr()
+    rc = _main(["emit", "--scheme", "S1", "--precision", "fixed16", "--target", "cortex-m0", "--report-pil",
+                "--json", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 1, cap.err
+    obj = json.loads(cap.out)
+    assert obj["pil"]["bit_exact"] is False
+    assert not obj["pil"]["comparisons"][0]["identical"]
+    assert any("not bit-exact" in w or "differ" in w for w in obj["warnings"]), obj["warnings"]
+    assert json.loads((out / "manifest.json").read_text())["pil"]["bit_exact"] is False
+    html = (out / "report.html").read_text()
+    assert 'data-identical="no"' in html and (out / "pil" / "Makefile").exists()

@@ -46,7 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="run the PIL on the --target's QEMU board (cortex-m4f or cortex-m0; needs "
                         "qemu-system-arm and arm-none-eabi-gcc): instructions per step and the bit-exact "
                         "comparison with the host build in report.html and manifest.json, the PIL "
-                        "program and images under pil/")
+                        "program and images under pil/; exit 1 (files written) when the target's "
+                        "outputs are not bit-exact")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (replaced atomically)")
     add_supply_argument(p)
     add_config_argument(p)
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
             em = with_pil(em)
         if not em.manifest["pil"]["bit_exact"]:
             run.warn("PIL: the target's outputs differ from the host build or the bit-true model "
-                     "(report.html section 8)")
+                     "(report.html section 8); exit 1")
     if args.report_sil:
         from ..codereport import with_sil
         from ..errors import UserError
@@ -134,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         sec = em.manifest["pil"]
         result["pil"] = {k: sec[k] for k in ("target", "qemu", "compiler", "bit_exact", "comparisons", "counts")}
     run.finish(result, emission_line(args.out, em))
-    return 0
+    # a failed verification, like `check` on a stale tree: the files stay for inspection, the exit
+    # status tells a build script (2 stays bad input)
+    return 1 if args.report_pil and not em.manifest["pil"]["bit_exact"] else 0
 
 
 def emission_result(em) -> dict:
