@@ -20,7 +20,7 @@ One table per design: the paper-mode S1 (``--mode paper``) and the default comfo
 with a feedthrough D; docs/design-notes.md#m0-budget), each over its own PIL sequence and with the
 same targets.
 
-Usage: ``python bench/codegen_targets.py [--steps 200] [--mode paper|comfort|both]`` (default both).
+Usage: ``python bench/codegen_targets.py [--steps 200] [--mode paper|comfort|both]`` (default both); exits 1 when a target is missed.
 """
 
 from __future__ import annotations
@@ -180,14 +180,15 @@ def main(argv=None) -> int:
     for t in ("arm-none-eabi-gcc", "qemu-system-arm"):
         build.require(t)
     modes = ("paper", "comfort") if args.mode == "both" else (args.mode,)
+    missed = False
     for i, mode in enumerate(modes):
         dd = discrete_design(P.load(None), "S1", mode=mode)
         title = ("S1, paper mode" if mode == "paper" else
                  f"S1, comfort mode (the default comfort controller, order {dd.Ad.shape[0]})")
         if i:
             print()
-        report(title, measure(dd, args.steps), args.steps)
-    return 0
+        missed |= any(val > lim for _, val, lim in report(title, measure(dd, args.steps), args.steps))
+    return 1 if missed else 0  # a MISSED target reaches a script
 
 
 if __name__ == "__main__":

@@ -309,6 +309,25 @@ def connect(address: str, timeout_s: float = 5.0):
                                                    "dask scheduler") from None
 
 
+def cluster_client(workers: int, scheduler: str | None = None):
+    """(client, cluster or None): a client of ``scheduler`` (an address, :func:`connect`) or of a new
+    LocalCluster of ``workers`` processes with one thread each (BLAS single-threaded: dask sets it
+    for workers). The caller closes both."""
+    import warnings
+
+    from distributed import Client, LocalCluster
+    if scheduler is not None:
+        return connect(scheduler), None
+    with warnings.catch_warnings():
+        # no dashboard; the scheduler's HTTP server falls back to a free port when 8787 is taken
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        # silence_logs: the workers' WARNING lines (cancelled tasks when the user interrupts) are
+        # not the tool's messages; errors still reach stderr
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
 def run_cases(cases: list[dict], *, scheduler: str | None = None, workers: int | None = None,
               progress=None) -> list[dict]:
     """Rows of every case in case order. ``scheduler``: "synchronous" (dask's, in this process), an
@@ -319,13 +338,8 @@ def run_cases(cases: list[dict], *, scheduler: str | None = None, workers: int |
         if progress:
             progress(1.0)
         return rows
-    from distributed import Client, LocalCluster, as_completed
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None, silence_logs=logging.ERROR)
-        client = Client(cluster)
-    else:
-        cluster, client = None, connect(scheduler)
+    from distributed import as_completed
+    client, cluster = cluster_client(workers or os.cpu_count() or 1, scheduler)
     try:
         futs = client.map(run_case, cases, pure=False)
         order = {f.key: i for i, f in enumerate(futs)}

@@ -259,12 +259,6 @@ def saturation_rms(supply_v: float, fraction: float) -> float:
     return float(h2.saturation_rms(supply_v, fraction))
 
 
-def saturation_fraction(supply_v: float, rms_v: float) -> float:
-    """Fraction of time a zero-mean Gaussian voltage of RMS ``rms_v`` (V) exceeds +/- ``supply_v`` (V)
-    (:func:`codegen.synthesis.h2.saturation_fraction`)."""
-    return h2.saturation_fraction(supply_v, rms_v)
-
-
 def _check_optional(name: str, value, positive: bool) -> float | None:
     if value is None:
         return None
@@ -385,9 +379,7 @@ def _kkt_newton(model: LimitModel, umax2: float, loss_max: float, warm: dict) ->
 def _least_loss(model: LimitModel, umax2: float | None) -> tuple[LqrPoint, float]:
     """(LQR point, dual value) of min E[l] under E[U^2] <= umax2 (None: current input, no budget):
     the LQR problem on the loss alone, W_k weight zero; the dual value bounds E[l] from below."""
-    zero_wk = LimitModel(A=model.A, B=model.B, Bw=model.Bw,
-                         rows={**model.rows, "wk": (0.0 * model.rows["wk"][0], model.rows["wk"][1])},
-                         input_name=model.input_name, power_input_w=model.power_input_w, q=model.q, T=model.T)
+    zero_wk = replace(model, rows={**model.rows, "wk": (0.0 * model.rows["wk"][0], model.rows["wk"][1])})
     if umax2 is None:
         pt = lqr_point(zero_wk, 0.0, 1.0)
         return pt, pt.J

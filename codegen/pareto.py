@@ -31,7 +31,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import logging
 import math
 
 import numpy as np
@@ -277,25 +276,6 @@ class _Dask:
         return [f.result() for f in futs]
 
 
-def _cluster(workers: int, scheduler: str | None):
-    """(client, cluster or None): a client of ``scheduler`` (an address) or of a new LocalCluster of
-    ``workers`` processes with one thread each (BLAS single-threaded: dask sets it for workers)."""
-    import warnings
-
-    from dask.distributed import Client, LocalCluster
-    if scheduler is not None:
-        from .campaign import connect
-        return connect(scheduler), None
-    with warnings.catch_warnings():
-        # no dashboard; the scheduler's HTTP server falls back to a free port when 8787 is taken
-        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        # silence_logs: the workers' WARNING lines (cancelled tasks when the user interrupts) are
-        # not the tool's messages; errors still reach stderr
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
-    return Client(cluster), cluster
-
-
 def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: float | None = None,
           workers: int = 1, scheduler: str | None = None, progress=None, timing: dict | None = None) -> dict:
     """The front on ``params.road`` (module docstring). Returns the ``pareto --json`` object:
@@ -316,16 +296,15 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
         (the road's power input ku q / 2 before any solve, then the most-power design's power).
     """
     import time
-    from .synthesis.comfort import max_power_bound
+    from .synthesis.comfort import max_power_bound, road_intensity
     t_start = time.perf_counter()
     points = check_points(points)
     check_min_power(params, min_power)
     pin = max_power_bound(params)
     rr = params.road
-    road, _ = _roads_of(params)
     tm = timing if timing is not None else {}
     tm.update(start=0.0, tasks={})
-    total = [points + 2 + len(REFERENCES)]  # a list: one definition for the tick closure
+    total = points + 2 + len(REFERENCES)
     done = [0]
     labels = {"bound": "bound", "point": "point", "passive": "passive references", "paper": "paper mode"}
 
@@ -333,7 +312,7 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
         done[0] += 1
         what = labels[job[0]] + (f" {job[2]}" if job[0] == "paper" else "")
         if progress is not None:
-            progress(done[0], total[0], what)
+            progress(done[0], total, what)
 
     base = override(params, "design.comfort", min_power_w=None)
     bounds = [("bound", base, scheme, 0.0, min_power), ("bound", base, scheme, MAX_POWER_WEIGHT, None)]
@@ -344,7 +323,8 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
     client = cluster = None
     try:
         if workers > 1 or scheduler is not None:
-            client, cluster = _cluster(workers, scheduler)
+            from .campaign import cluster_client
+            client, cluster = cluster_client(workers, scheduler)
             ex = _Dask(client)
             tm["start"] = time.perf_counter() - t_start
             t = time.perf_counter()
@@ -402,12 +382,16 @@ def sweep(params: Params, *, scheme: str = "S1", points: int = 8, min_power: flo
     paper = {s: res for (_, s), (res, _) in zip(REFERENCES[1:], rr_[1:])}
     front = {"road": {"kind": "iso8608", "iso_class": rr.iso_class, "speed_kmh": rr.speed_kmh,
                       "duration_s": rr.duration, "seed": rr.seed,
-                      "intensity_m2_s": road.info["velocity_psd_one_sided"] / 2, "power_input_w": pin},
+                      "intensity_m2_s": road_intensity(params), "power_input_w": pin},
              "scheme": scheme,
              "bounds": {"best_comfort_power_w_predicted": p_lo, "most_power_w_predicted": p_hi,
                         "voltage_rms_max_v": params.design.comfort.voltage_rms_max},
              "points": results, "failed_points": failed, "passive": passive, "paper": paper}
-    front["limit"] = limit_entry(params, front)
+    from .limits import LimitError
+    try:
+        front["limit"] = limit_entry(params, front)
+    except LimitError as exc:  # the bound is a reference, not the front: the verified points stay
+        front["limit"], front["limit_error"] = None, str(exc)
     return front
 
 
@@ -431,7 +415,7 @@ def limit_entry(params: Params, front: dict) -> dict:
     comfort and at S1's simulated power, at the front's RMS-voltage budget and at the RMS at which a
     Gaussian voltage saturates the supply :data:`LIMIT_SATURATION` of the time; and the curve at the
     front's budget over the front's simulated power range (:data:`LIMIT_CURVE_LEVELS` levels)."""
-    from .limits import comfort_limit_curve, passive_rms_wk, saturation_rms
+    from .limits import comfort_limit_curve, saturation_rms
     budget = front["bounds"]["voltage_rms_max_v"]
     u_gauss = saturation_rms(params.motor.supply_voltage, LIMIT_SATURATION)
     p_s1 = front["paper"]["S1"]["avg_power_regen_w"] if "S1" in front.get("paper", {}) else None
@@ -445,7 +429,7 @@ def limit_entry(params: Params, front: dict) -> dict:
     curve = at_budget[1 + len(extra):]
     return {"model": "quarter car + motor electrics (L dI/dt = U - R I - phi v), full state known, "
                      "stationary white road velocity, full ISO 2631-1 W_k; bound over every causal controller",
-            "passive_rms_body_acc_wk_model": passive_rms_wk(params),
+            "passive_rms_body_acc_wk_model": at_budget[0]["passive_rms_body_acc_wk"],
             "supply_v": params.motor.supply_voltage, "voltage_budget_v": budget,
             "gaussian_saturation_fraction": LIMIT_SATURATION, "gaussian_rms_v": u_gauss,
             "best_comfort": {"at_budget": _limit_summary(at_budget[0]), "at_gaussian": _limit_summary(at_gauss[0])},

@@ -431,10 +431,7 @@ def _supply_runs(params: Params, res: dict, stream=None) -> list[dict]:
         pr = voltage_statistics(params, d.plant, d.controller, rr.iso_class, rr.speed_kmh)
         # one dict per road, the same keys in each (docs/design-notes.md#json-roads): the prediction
         # (ideal current loop, Gaussian) beside the measurement, with simulate --json's names
-        road = lambda st, mm: {"iso_class": st.iso_class, "speed_kmh": st.speed_kmh,
-                               "rms_voltage_predicted_v": st.rms_V,
-                               "voltage_saturation_fraction_predicted": st.saturation_fraction,
-                               "voltage_saturation_fraction": mm["voltage_saturation_fraction"],
+        road = lambda st, mm: {**st.as_dict(), "voltage_saturation_fraction": mm["voltage_saturation_fraction"],
                                "rms_body_acc_wk": mm["rms_body_acc_wk"]}
         out.append({"label": lab, "controller_order": int(d.controller.A.shape[0]),
                     "hinf_norm": float(d.verification.hinf_norm),

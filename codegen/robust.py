@@ -33,6 +33,8 @@ import numpy as np
 from .errors import ConfigError
 from .params import Params
 
+ROAD_CLASS = "C"  # the ISO 8608 class of the W_k figure (rms_body_acc_wk_class_c)
+
 METRICS = (
     # key, label, unit, "max" (larger is worse) or "min"
     ("max_real_pole", "closed-loop max Re(s)", "1/s", "max"),
@@ -165,7 +167,7 @@ def evaluate_point(fd: FixedDesign, nominal: Params, point: dict[str, float], *,
             up.i_max = fd.i_max
             return metrics(simulate(prm, road, up, DiscreteLower(fd.current_loop), label=fd.scheme))
         mb = run(R.bump(prm))
-        mc = run(R.iso8608("C", nominal.road.speed_kmh, road_duration, seed=road_seed))
+        mc = run(R.iso8608(ROAD_CLASS, nominal.road.speed_kmh, road_duration, seed=road_seed))
         out.update(bump_peak_stroke_ratio=mb["peak_stroke_ratio"], bump_peak_tyre_load_ratio=mb["peak_tyre_load_ratio"],
                    bump_peak_force_ratio=mb["peak_force_ratio"], rms_body_acc_wk_class_c=mc["rms_body_acc_wk"])
     else:
@@ -187,7 +189,7 @@ def worst_cases(results: list[dict]) -> list[dict]:
 
 
 def evaluate(design, params: Params, *, grid_n: int | None = None, road_duration: float = 10.0,
-             progress=None) -> dict:
+             road_seed: int = 0, progress=None) -> dict:
     """Evaluate ``design`` at every vertex of ``params.robust`` and, with ``grid_n``, on the grid.
 
     Returns {"box": {name: [lo, hi]}, "road": the road of ``rms_body_acc_wk_class_c`` (iso_class,
@@ -203,16 +205,16 @@ def evaluate(design, params: Params, *, grid_n: int | None = None, road_duration
     pts = vs + gs
     res = []
     for i, pt in enumerate(pts):
-        res.append(evaluate_point(fd, params, pt, road_duration=road_duration))
+        res.append(evaluate_point(fd, params, pt, road_duration=road_duration, road_seed=road_seed))
         if progress is not None:
             progress((i + 1) / len(pts))
-    nominal = evaluate_point(fd, params, {}, road_duration=road_duration)
+    nominal = evaluate_point(fd, params, {}, road_duration=road_duration, road_seed=road_seed)
     vres, gres = res[:len(vs)], res[len(vs):]
     return {"scheme": design.scheme, "mode": design.mode, "rho": fd.rho,
             "box": {k: [lo, hi] for k, (_, lo, hi) in box(params).items()},
             # the road of every rms_body_acc_wk_class_c below (docs/design-notes.md#json-roads)
-            "road": {"iso_class": "C", "speed_kmh": params.road.speed_kmh, "duration_s": road_duration,
-                     "seed": 0},
+            "road": {"iso_class": ROAD_CLASS, "speed_kmh": params.road.speed_kmh, "duration_s": road_duration,
+                     "seed": road_seed},
             "nominal": nominal, "vertices": vres, "grid": gres, "worst": worst_cases(res),
             "vertices_stable": all(r["stable"] for r in vres),
             "vertices_bump_ok": all(r["bump_constraints_ok"] for r in vres),

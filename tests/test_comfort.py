@@ -381,8 +381,10 @@ def test_exact_loop_voltage_above_the_budget_redesigns_at_a_tighter_model_budget
     the design says so. Forced here by inflating the exact loop's voltage by 12 %."""
     from dataclasses import replace as dc_replace
     real = C.current_loop_statistics
-    monkeypatch.setattr(C, "current_loop_statistics",
-                        lambda *a, **k: dc_replace(real(*a, **k), rms_voltage=1.12 * real(*a, **k).rms_voltage))
+    def inflated(*a, **k):
+        st = real(*a, **k)
+        return dc_replace(st, rms_voltage=1.12 * st.rms_voltage)
+    monkeypatch.setattr(C, "current_loop_statistics", inflated)
     prm = _prm()
     out = C.synthesize_comfort(prm, "S1")
     budget = prm.design.comfort.voltage_rms_max

@@ -29,8 +29,11 @@ def test_velocity_intensity_is_half_the_iso_8608_velocity_psd():
     assert R.velocity_intensity("c", 30.0) == R.velocity_intensity("C", 30.0)
     # one class up is 4 x Gd(n0); twice the speed twice the intensity (exact powers of two)
     assert R.velocity_intensity("D", 60.0) == 8 * R.velocity_intensity("C", 30.0)
+    # the road the simulator drives reports the same PSD: class E, Gd(n0) = 4096e-6 m^3, 60 km/h
+    # (typed-in formula; round-off only, 1e-12)
     road = R.iso8608("E", 60.0, duration=1.0)
-    assert road.info["velocity_psd_one_sided"] == 2 * R.velocity_intensity("E", 60.0)
+    psd_e = (2 * math.pi * 0.1) ** 2 * 4096e-6 * 60.0 / 3.6
+    assert road.info["velocity_psd_one_sided"] == pytest.approx(psd_e, rel=1e-12)
 
 
 def test_gaussian_exceedance_against_scipy_normal():

@@ -262,8 +262,9 @@ def test_saturation_rms_is_the_gaussian_quantile():
     assert Lm.saturation_rms(48.0, 0.05) == pytest.approx(48.0 / z, rel=1e-12)
     assert Lm.saturation_rms(48.0, 0.05) == pytest.approx(24.49, abs=0.005)  # the quoted 4 digits
     for f in (0.01, 0.05, 0.3):
-        # round trip through erfc: round-off of erfc and the quantile (1e-12)
-        assert Lm.saturation_fraction(48.0, Lm.saturation_rms(48.0, f)) == pytest.approx(f, rel=1e-12)
+        # the Gaussian exceedance of that RMS by the standard library's CDF: round-off of the
+        # quantile and of the CDF (1e-12)
+        assert 2 * (1 - NormalDist().cdf(48.0 / Lm.saturation_rms(48.0, f))) == pytest.approx(f, rel=1e-12)
 
 
 @pytest.mark.parametrize("kw, field", [({"voltage_rms_max": 0.0}, "voltage_rms_max"),

@@ -208,3 +208,23 @@ def test_a_failed_point_is_reported_and_left_out(monkeypatch):
     for f in front["failed_points"]:
         assert f["error"] == f"S1 comfort: forced failure at {f['min_power_w']:.3f} W"
     assert set(front["paper"]) == {"S1", "S2", "S3"} and "limit" in front
+
+
+def test_a_failed_limit_leaves_the_verified_front(tmp_path, monkeypatch, capsys):
+    """The limit is a reference beside the front: when its multiplier search fails (forced here),
+    the verified points are still written, with the limit left out and a warning naming it."""
+    import json
+
+    from codegen import limits
+    from codegen.cli import main
+
+    def failing(*a, **k):
+        raise limits.LimitError("performance limit: forced failure")
+    monkeypatch.setattr(limits, "comfort_limit_curve", failing)
+    out = tmp_path / "front"
+    assert main(["pareto", "--points", "2", "--duration", "2", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "comfort limit" in err and "forced failure" in err, err
+    front = json.loads((out / "pareto.json").read_text())
+    assert front["limit"] is None and "forced failure" in front["limit_error"]
+    assert len(front["points"]) == 2 and (out / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

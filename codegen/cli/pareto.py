@@ -63,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
     for f in front["failed_points"]:
         run.warn(f"the front point at design.comfort.min_power_w = {f['min_power_w']:.4g} W failed and "
                  f"is left out: {f['error']}")
+    if front.get("limit_error"):
+        run.warn(f"the comfort limit (docs/design-notes.md#comfort-limit) could not be computed and is left "
+                 f"out: {front['limit_error']}")
     with run.phase("write"):
         files = pareto.files(front)
         atomic_write_tree(args.out, files, kind="pareto")

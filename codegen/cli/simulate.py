@@ -156,25 +156,25 @@ def _check_cheap_options(args: argparse.Namespace, prm) -> None:
         check_output_file(args.csv, "--csv")  # a new path or a regular file: never a device or symlink
 
 
-def _simulated_road(prm, args: argparse.Namespace) -> dict:
-    """``simulated_road`` of ``simulate --json`` on an ISO 8608 road: the road every figure of the
-    output is for, measured or predicted (docs/design-notes.md#json-roads)."""
-    return {"iso_class": args.iso_class or prm.road.iso_class,
-            "speed_kmh": args.speed if args.speed is not None else prm.road.speed_kmh,
-            "seed": args.seed if args.seed is not None else prm.road.seed}
+def _simulated_road(road) -> dict:
+    """``simulated_road`` of ``simulate --json`` on an ISO 8608 road (the road as built, its
+    ``info``): the road every figure of the output is for, measured or predicted
+    (docs/design-notes.md#json-roads)."""
+    return {"iso_class": road.info["class"], "speed_kmh": road.info["speed_kmh"], "seed": road.info["seed"]}
 
 
-def _predicted_voltage(prm, args: argparse.Namespace, design, mode: str) -> dict:
+def _predicted_voltage(prm, args: argparse.Namespace, road, design, mode: str) -> dict:
     """Predicted RMS voltage and saturation fraction of the simulated design on the simulated ISO
     road (closed-loop covariance, ideal current loop, Gaussian: docs/design-notes.md#supply-aware-design),
     beside the measured ones."""
     from ..designs import design_for
     from ..synthesis.supply import voltage_statistics
     d = design if design is not None else design_for(prm, args.scheme, mode, args.design_envelope)
-    r = _simulated_road(prm, args)
+    r = _simulated_road(road)
     st = voltage_statistics(prm, d.plant, d.controller, r["iso_class"], r["speed_kmh"])
-    return {"supply_aware": d.supply is not None, "prediction_model": "ideal_loop",
-            "rms_voltage_predicted_v": st.rms_V, "voltage_saturation_fraction_predicted": st.saturation_fraction}
+    # the road is simulated_road's (beside it in the output): the figures without their road keys
+    return {"supply_aware": d.supply is not None,
+            **{k: v for k, v in st.as_dict().items() if k not in ("iso_class", "speed_kmh")}}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -230,13 +230,13 @@ def run(args: argparse.Namespace) -> int:
     with run.phase("metrics"):
         m = metrics(res, prm)
     m = {"scheme": m.pop("scheme"), "road": m.pop("road"), "mode": mode,
-         **({"simulated_road": _simulated_road(prm, args)} if args.road == "iso8608" else {}), **m,
+         **({"simulated_road": _simulated_road(road)} if args.road == "iso8608" else {}), **m,
          # the upper controller's state (anti-windup: docs/design-notes.md#upper-anti-windup);
          # None where no discrete controller state exists (passive, --upper continuous)
          "max_abs_controller_state": res.max_abs_controller_state,
          "controller_state_bound": res.controller_state_bound}
     if not passive and args.road == "iso8608":  # beside the measured fraction: the linear prediction
-        m.update(_predicted_voltage(prm, args, design, mode))
+        m.update(_predicted_voltage(prm, args, road, design, mode))
     if args.csv:
         with run.phase("csv"):
             write_csv(args.csv, res, args.csv_every)

@@ -365,16 +365,16 @@ class _ComfortProblem(_Problem):
         t0 = time.perf_counter()
         tol = self.tolerance
         status, its, used = "", 0, []
-        for attempt, settings in enumerate((FAST_SETTINGS, FALLBACK_SETTINGS)):
+        for settings in (FAST_SETTINGS, FALLBACK_SETTINGS):
             used.append(settings)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    # first attempt: a new clarabel solver, as for a fresh problem (cvxpy's warm start
-                    # would update the one of the problem's previous solve, an earlier design, where
-                    # clarabel allows a data update: it does not with these cones, measured, but that
-                    # is clarabel's choice); the fallback with cvxpy's default, as it always ran
-                    prob.solve(solver=cp.CLARABEL, warm_start=attempt > 0,
+                    # a new clarabel solver every attempt: cvxpy's warm start would update the solver
+                    # of the previous solve (an earlier design, or the first attempt) and build the
+                    # new settings on top of its old ones, so the fallback could run unequilibrated
+                    # again where clarabel allowed a data update (it does not with these cones)
+                    prob.solve(solver=cp.CLARABEL, warm_start=False,
                                **{"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol, "max_iter": 300,
                                   **settings})
                 its += prob.solver_stats.num_iters
@@ -443,7 +443,7 @@ def _demand(params: Params, voltage_scale: float) -> dict:
     # the loss allowed, ku q / 2 - min_power_w, is computed here as it always was (not by cvxpy from
     # a Parameter min_power_w): the LMI data then agree to the last bit with a build from constants
     return {"energy_weight": cw.energy_weight,
-            "loss_max": 0.0 if cw.min_power_w is None else params.vehicle.ku * road_intensity(params) / 2 - cw.min_power_w,
+            "loss_max": 0.0 if cw.min_power_w is None else max_power_bound(params) - cw.min_power_w,
             "voltage_bound": 0.0 if cw.voltage_rms_max is None else
             (voltage_scale * cw.voltage_rms_max / params.motor.supply_voltage) ** 2}
 
@@ -800,12 +800,12 @@ def synthesize_comfort(params: Params, scheme: str) -> dict:
     VerificationError : the recovered (or reduced) controller misses what the LMIs promised.
     """
     try:
-        return _with_filled_budget(params, scheme, _with_voltage_margin(params, scheme))
+        return _with_filled_budget(params, scheme, *_with_voltage_margin(params, scheme))
     except InfeasibleDesign as exc:
         status = str(((exc.result or {}).get("solver") or {}).get("status", ""))
         if not (params.design.comfort.current_loop_model and status.startswith("solver_error")):
             raise
-    out = _with_voltage_margin(override(params, "design.comfort", current_loop_model=False), scheme)
+    out, _ = _with_voltage_margin(override(params, "design.comfort", current_loop_model=False), scheme)
     note = ("the solver failed numerically on the current-loop design model (clarabel solver_error); "
             "designed with the ideal-loop model instead (as with design.comfort.current_loop_model = "
             "false): the *_current_loop predictions are those with the PI current loop")
@@ -821,8 +821,9 @@ FILL_BELOW = 0.99   # within 1 % of the budget already: nothing worth a second d
 FILL_TARGET = 0.995
 
 
-def _with_filled_budget(params: Params, scheme: str, out: dict) -> dict:
-    """``out`` (a design by :func:`_with_voltage_margin`), or with ``design.comfort.
+def _with_filled_budget(params: Params, scheme: str, out: dict, margin_scale: float) -> dict:
+    """``out`` (a design by :func:`_with_voltage_margin` at its model-budget scale ``margin_scale``:
+    not 1 when it had to tighten the budget, and then there is nothing to fill), or with ``design.comfort.
     fill_voltage_budget`` a redesign that uses the voltage the first one leaves unused: the LMIs
     bound the RMS voltage through a Lyapunov certificate that the stalled solve leaves loose (at
     S1's power the recovered controller's exact loop uses 21.7 V of a 23 V budget), so the budget is
@@ -833,8 +834,7 @@ def _with_filled_budget(params: Params, scheme: str, out: dict) -> dict:
     if not (cw.fill_voltage_budget and cw.voltage_rms_max is not None and cw.current_loop_model):
         return out
     budget, used = cw.voltage_rms_max, out["extra"]["rms_voltage_predicted_v"]
-    if out["extra"].get("design_model") != "current_loop" or used >= FILL_BELOW * budget or any(
-            "designed at a model budget" in n for n in out["notes"]):
+    if margin_scale != 1.0 or used >= FILL_BELOW * budget:
         return out
     scale = FILL_TARGET * budget / used
     try:
@@ -852,8 +852,8 @@ def _with_filled_budget(params: Params, scheme: str, out: dict) -> dict:
     return {**new, "notes": (note, *new["notes"])}
 
 
-def _with_voltage_margin(params: Params, scheme: str) -> dict:
-    """:func:`_synthesize_comfort`; where the exact PI loop needs more RMS voltage than the budget
+def _with_voltage_margin(params: Params, scheme: str) -> tuple[dict, float]:
+    """(:func:`_synthesize_comfort`, the model-budget scale it used); where the exact PI loop needs more RMS voltage than the budget
     (the first-order loop model under-predicts it: 11 % on class E at 60 km/h), redesign with the
     model's budget scaled by budget / (exact-loop voltage) less 1 %, up to :data:`VOLTAGE_RETRIES`
     times; the exact loop is then checked against the configured budget, as always."""
@@ -867,11 +867,11 @@ def _with_voltage_margin(params: Params, scheme: str) -> dict:
             scale = 0.99 * scale / exc.ratio
             continue
         if scale == 1.0:
-            return out
+            return out, scale
         note = (f"the first-order current-loop model under-predicts the RMS voltage on this road: designed "
                 f"at a model budget of {scale * params.design.comfort.voltage_rms_max:.4g} V so that the "
                 f"exact PI loop meets design.comfort.voltage_rms_max = {params.design.comfort.voltage_rms_max:g} V")
-        return {**out, "notes": (note, *out["notes"])}
+        return {**out, "notes": (note, *out["notes"])}, scale
     raise AssertionError("unreachable")
 
 
